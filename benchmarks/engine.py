@@ -100,10 +100,22 @@ def _tanjax_worker(args):
     steps = int(truth.f_b.shape[0])
     padded = schedule.n_blocks * schedule.outputs_per_block * schedule.epochs_per_output * schedule.imu_per_epoch
     return dict(
-        n=n, steps=steps, dt=float(truth.dt), padded_steps=padded, chunk=chunk, n_chunks=math.ceil(n / chunk),
-        devices=len(devices), platform=devices[0].platform, t_truth=t_truth, t_compile=t_compile,
-        t_run=best, t_cpu=cpu, t_compile_in_run=compiling[0] / args.repeats, rss_mib=_peak_rss_mib(),
-        n_converged=int(res.summary.n_converged), cep50_m=float(res.summary.cep50_m),
+        n=n,
+        steps=steps,
+        dt=float(truth.dt),
+        padded_steps=padded,
+        chunk=chunk,
+        n_chunks=math.ceil(n / chunk),
+        devices=len(devices),
+        platform=devices[0].platform,
+        t_truth=t_truth,
+        t_compile=t_compile,
+        t_run=best,
+        t_cpu=cpu,
+        t_compile_in_run=compiling[0] / args.repeats,
+        rss_mib=_peak_rss_mib(),
+        n_converged=int(res.summary.n_converged),
+        cep50_m=float(res.summary.cep50_m),
     )
 
 
@@ -155,7 +167,7 @@ def _pyins_worker(args):
     shared = engine.shared_inputs(config, truth, schedule)
     params = engine.build_params(config, terrain_map)
     imu_p, filt_p = config.imu.params(), params.filter
-    T, I, dt = truth.f_b.shape[0], schedule.imu_per_epoch, float(truth.dt)
+    T, imu_per_epoch, dt = truth.f_b.shape[0], schedule.imu_per_epoch, float(truth.dt)
     t = np.asarray(truth.time_s)
     lla = np.column_stack([np.rad2deg(np.asarray(truth.lat)), np.rad2deg(np.asarray(truth.lon)), np.asarray(truth.h)])
     v_ned, rph = np.asarray(truth.v_ned), np.rad2deg(np.asarray(truth.euler))
@@ -168,7 +180,8 @@ def _pyins_worker(args):
     gyro_model = inertial_sensor.EstimationModel(bias_sd=imu_p.gyro_bias, noise=imu_p.arw)
     accel_model = inertial_sensor.EstimationModel(bias_sd=imu_p.accel_bias, noise=imu_p.vrw)
     imu = inertial_sensor.apply_imu_parameters(
-        imu, "increment",
+        imu,
+        "increment",
         inertial_sensor.Parameters.from_EstimationModel(gyro_model, rng),
         inertial_sensor.Parameters.from_EstimationModel(accel_model, rng),
     )
@@ -176,10 +189,10 @@ def _pyins_worker(args):
 
     # Aiding times from the engine's own masks (padded epochs are masked off there).
     masks = np.asarray(shared.masks).reshape(-1, shared.masks.shape[-1])
-    epoch_end = (np.arange(masks.shape[0]) + 1) * I
+    epoch_end = (np.arange(masks.shape[0]) + 1) * imu_per_epoch
     odo_idx = epoch_end[masks[:, 0]]
     baro_idx = epoch_end[masks[:, 1]]
-    block_imu = schedule.outputs_per_block * schedule.epochs_per_output * I
+    block_imu = schedule.outputs_per_block * schedule.epochs_per_output * imu_per_epoch
     fix_idx = ((np.arange(schedule.n_blocks) + 1) * block_imu)[np.asarray(shared.fix_mask)]
     speed = np.linalg.norm(v_ned[odo_idx], axis=1) + float(filt_p.odometer_sigma) * rng.randn(len(odo_idx))
     odo = pd.DataFrame({"VX": speed, "VY": 0.0, "VZ": 0.0}, index=t[odo_idx])
@@ -199,13 +212,21 @@ def _pyins_worker(args):
 
     def run(n_steps):
         return filters.run_feedback_filter(
-            pva0, pos_sd, vel_sd, level_sd, azimuth_sd, increments.iloc[:n_steps],
-            gyro_model, accel_model, meas, time_step=schedule.dt_epoch,
+            pva0,
+            pos_sd,
+            vel_sd,
+            level_sd,
+            azimuth_sd,
+            increments.iloc[:n_steps],
+            gyro_model,
+            accel_model,
+            meas,
+            time_step=schedule.dt_epoch,
         )
 
     # Numba JIT (first strapdown call in this process) and other one-time costs: a short
     # run twice, the difference is the warm-up.
-    short = 5 * I
+    short = 5 * imu_per_epoch
     t0 = time.perf_counter()
     run(short)
     t_cold = time.perf_counter() - t0
@@ -224,20 +245,44 @@ def _pyins_worker(args):
     w1 = min(w1, float(t[-1]))
     window = (est.index >= w0) & (est.index <= w1)
     return dict(
-        steps=T, t_truth=t_truth, t_prep=t_prep, t_jit=t_cold - t_warm, t_run=t_run, t_cpu=t_cpu, rss_mib=_peak_rss_mib(),
-        n_odo=len(odo), n_baro=len(baro), n_fix=len(fixes), fix_times=[float(x) for x in t[fix_idx]],
-        fix_sd=fix_sd, baro_sd=baro_sd, odo_sd=float(filt_p.odometer_sigma), time_step=schedule.dt_epoch,
+        steps=T,
+        t_truth=t_truth,
+        t_prep=t_prep,
+        t_jit=t_cold - t_warm,
+        t_run=t_run,
+        t_cpu=t_cpu,
+        rss_mib=_peak_rss_mib(),
+        n_odo=len(odo),
+        n_baro=len(baro),
+        n_fix=len(fixes),
+        fix_times=[float(x) for x in t[fix_idx]],
+        fix_sd=fix_sd,
+        baro_sd=baro_sd,
+        odo_sd=float(filt_p.odometer_sigma),
+        time_step=schedule.dt_epoch,
         final_err_ned_m=[float(x) for x in err[-1]],
-        window_s=[w0, w1], rms_err_ne_m=float(np.sqrt(np.mean(np.sum(err[window, :2] ** 2, axis=1)))) if window.any() else None,
-        n_states=len(result.gyro.columns) + len(result.accel.columns) + 9, dt=dt,
+        window_s=[w0, w1],
+        rms_err_ne_m=float(np.sqrt(np.mean(np.sum(err[window, :2] ** 2, axis=1)))) if window.any() else None,
+        n_states=len(result.gyro.columns) + len(result.accel.columns) + 9,
+        dt=dt,
     )
 
 
 def _spawn(args, worker, n=None):
     """Run one worker in a fresh interpreter; its JSON result, with the mean 1-min load
     average sampled every 2 s while it ran."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", worker, "--config", str(args.config),
-           "--repeats", str(args.repeats), "--seed", str(args.seed)]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--worker",
+        worker,
+        "--config",
+        str(args.config),
+        "--repeats",
+        str(args.repeats),
+        "--seed",
+        str(args.seed),
+    ]
     cmd += ["--n", str(n)] if n is not None else []
     for s in args.set:
         cmd += ["--set", s]
@@ -269,9 +314,14 @@ def main():
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     ap.add_argument("--tracks", help="comma-separated track counts (default 100,1000,10000)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="config override")
-    ap.add_argument("--quick", action="store_true",
-                    help=f"--tracks {QUICK['tracks']} --set {' '.join(QUICK['overrides'])} (later --set win)")
-    ap.add_argument("--repeats", type=int, default=1, help="timed runs per size and of python-ins (the best is reported)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"--tracks {QUICK['tracks']} --set {' '.join(QUICK['overrides'])} (later --set win)",
+    )
+    ap.add_argument(
+        "--repeats", type=int, default=1, help="timed runs per size and of python-ins (the best is reported)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="python-ins noise seed")
     ap.add_argument("--no-pyins", action="store_true", help="skip the python-ins comparison")
     ap.add_argument("--worker", choices=("tanjax", "pyins"), help=argparse.SUPPRESS)
@@ -291,10 +341,15 @@ def main():
     sizes = [int(x) for x in args.tracks.split(",") if x.strip()]
     git = lambda *a: subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True).stdout.strip()
     dirty = git("status", "--porcelain", "--", "tanjax")
-    print(f"tanjax at commit {git('rev-parse', '--short', 'HEAD') or '?'}"
-          + (" with uncommitted changes in tanjax/" if dirty else "") + f"; load average at start {os.getloadavg()[0]:.1f}")
-    print(f"config {args.config.relative_to(REPO) if args.config.is_relative_to(REPO) else args.config}"
-          + (f", overrides {' '.join(args.set)}" if args.set else ""))
+    print(
+        f"tanjax at commit {git('rev-parse', '--short', 'HEAD') or '?'}"
+        + (" with uncommitted changes in tanjax/" if dirty else "")
+        + f"; load average at start {os.getloadavg()[0]:.1f}"
+    )
+    print(
+        f"config {args.config.relative_to(REPO) if args.config.is_relative_to(REPO) else args.config}"
+        + (f", overrides {' '.join(args.set)}" if args.set else "")
+    )
     rows = []
     for n in sizes:
         r = _spawn(args, "tanjax", n)
@@ -306,39 +361,73 @@ def main():
         print(f"  python-ins 1 track done: {py['t_run']:.1f} s", flush=True)
 
     r0 = rows[0] if rows else py
-    print(f"\nscenario: {r0['steps']} IMU steps ({r0['steps'] * r0['dt']:g} s at {1 / r0['dt']:g} Hz)"
-          + (f"; the engine runs {rows[0]['padded_steps']} (padded to whole TERCOM fix intervals)" if rows else ""))
+    print(
+        f"\nscenario: {r0['steps']} IMU steps ({r0['steps'] * r0['dt']:g} s at {1 / r0['dt']:g} Hz)"
+        + (f"; the engine runs {rows[0]['padded_steps']} (padded to whole TERCOM fix intervals)" if rows else "")
+    )
     if rows:
-        print(f"tanjax: {rows[0]['devices']} {rows[0]['platform']} devices; run s: wall clock of tanjax.run; CPU s: its "
-              "process CPU time (all threads; CPU ns: per track-step); load: mean 1-min load average while the size ran "
-              "(the benchmark itself adds about 2)\n")
-        head = ("tracks", "ns/track-step", "CPU ns", "tracks/s", "compile s", "run s", "CPU s", "peak RSS MiB", "chunks", "load", "compile in run s")
+        print(
+            f"tanjax: {rows[0]['devices']} {rows[0]['platform']} devices; run s: wall clock of tanjax.run; CPU s: its "
+            "process CPU time (all threads; CPU ns: per track-step); load: mean 1-min load average while the size ran "
+            "(the benchmark itself adds about 2)\n"
+        )
+        head = (
+            "tracks",
+            "ns/track-step",
+            "CPU ns",
+            "tracks/s",
+            "compile s",
+            "run s",
+            "CPU s",
+            "peak RSS MiB",
+            "chunks",
+            "load",
+            "compile in run s",
+        )
         print("| " + " | ".join(head) + " |")
         print("|" + "|".join("---:" for _ in head) + "|")
         for r in rows:
             ns, cpu = (r[k] / (r["n"] * r["steps"]) * 1e9 for k in ("t_run", "t_cpu"))
-            print(f"| {r['n']:,} | {ns:.0f} | {cpu:.0f} | {r['n'] / r['t_run']:.1f} | {r['t_compile']:.1f} | {r['t_run']:.1f} | {r['t_cpu']:.1f} "
-                  f"| {r['rss_mib']:.0f} | {r['n_chunks']} x {r['chunk']} | {r['load']:.1f} | {r['t_compile_in_run']:.2f} |")
-        print("(converged / CEP50: " + ", ".join(f"{r['n_converged']}/{r['n']} {r['cep50_m']:.1f} m" for r in rows) + ")")
+            print(
+                f"| {r['n']:,} | {ns:.0f} | {cpu:.0f} | {r['n'] / r['t_run']:.1f} | {r['t_compile']:.1f} "
+                f"| {r['t_run']:.1f} | {r['t_cpu']:.1f} | {r['rss_mib']:.0f} | {r['n_chunks']} x {r['chunk']} "
+                f"| {r['load']:.1f} | {r['t_compile_in_run']:.2f} |"
+            )
+        print(
+            "(converged / CEP50: " + ", ".join(f"{r['n_converged']}/{r['n']} {r['cep50_m']:.1f} m" for r in rows) + ")"
+        )
     if py:
         ns_py, cpu_py = (py[k] / py["steps"] * 1e9 for k in ("t_run", "t_cpu"))
-        print(f"\npython-ins feedback filter, 1 track, 1 core ({py['n_states']} states; covariance step "
-              f"{py['time_step']:g} s; {py['n_odo']} body-velocity, {py['n_baro']} altitude, {py['n_fix']} position "
-              f"updates at t = {', '.join(f'{x:g}' for x in py['fix_times']) or '-'} s):")
-        print(f"  run {py['t_run']:.2f} s (CPU {py['t_cpu']:.2f} s) = {ns_py:,.0f} ns/track-step "
-              f"(CPU {cpu_py:,.0f}) = {1 / py['t_run']:.4f} tracks/s; numba JIT / warm-up {py['t_jit']:.2f} s; "
-              f"IMU errors + increments {py['t_prep']:.2f} s (not in the run); peak RSS {py['rss_mib']:.0f} MiB; "
-              f"load {py['load']:.1f} (the benchmark itself adds about 1)")
-        print(f"  accuracy check: final N/E/D error {', '.join(f'{x:.1f}' for x in py['final_err_ned_m'])} m"
-              + (f", horizontal RMS over {py['window_s'][0]:g}-{py['window_s'][1]:g} s {py['rms_err_ne_m']:.1f} m"
-                 if py["rms_err_ne_m"] is not None else ""))
-        print("  its position fixes are truth + white noise (sd one map cell, "
-              f"{py['fix_sd']:.1f} m) standing in for TERCOM: python-ins has no TERCOM, so this per-track cost is a "
-              "lower bound of what a TERCOM system would cost there")
+        print(
+            f"\npython-ins feedback filter, 1 track, 1 core ({py['n_states']} states; covariance step "
+            f"{py['time_step']:g} s; {py['n_odo']} body-velocity, {py['n_baro']} altitude, {py['n_fix']} position "
+            f"updates at t = {', '.join(f'{x:g}' for x in py['fix_times']) or '-'} s):"
+        )
+        print(
+            f"  run {py['t_run']:.2f} s (CPU {py['t_cpu']:.2f} s) = {ns_py:,.0f} ns/track-step "
+            f"(CPU {cpu_py:,.0f}) = {1 / py['t_run']:.4f} tracks/s; numba JIT / warm-up {py['t_jit']:.2f} s; "
+            f"IMU errors + increments {py['t_prep']:.2f} s (not in the run); peak RSS {py['rss_mib']:.0f} MiB; "
+            f"load {py['load']:.1f} (the benchmark itself adds about 1)"
+        )
+        print(
+            f"  accuracy check: final N/E/D error {', '.join(f'{x:.1f}' for x in py['final_err_ned_m'])} m"
+            + (
+                f", horizontal RMS over {py['window_s'][0]:g}-{py['window_s'][1]:g} s {py['rms_err_ne_m']:.1f} m"
+                if py["rms_err_ne_m"] is not None
+                else ""
+            )
+        )
+        print(
+            "  its position fixes are truth + white noise (sd one map cell, "
+            f"{py['fix_sd']:.1f} m) standing in for TERCOM: python-ins has no TERCOM, so this per-track cost is a "
+            "lower bound of what a TERCOM system would cost there"
+        )
         for r in rows:
             ns, cpu = (r[k] / (r["n"] * r["steps"]) * 1e9 for k in ("t_run", "t_cpu"))
-            print(f"  tanjax/python-ins throughput per track at {r['n']:,} tracks: {ns_py / ns:,.0f}x wall clock "
-                  f"(tanjax on {r['devices']} cores, python-ins on 1); {cpu_py / cpu:,.0f}x per CPU second")
+            print(
+                f"  tanjax/python-ins throughput per track at {r['n']:,} tracks: {ns_py / ns:,.0f}x wall clock "
+                f"(tanjax on {r['devices']} cores, python-ins on 1); {cpu_py / cpu:,.0f}x per CPU second"
+            )
     print("\ntargets (issue 8): under 1000 ns/track-step at 10,000 tracks; at least 1,000x python-ins per track")
 
 

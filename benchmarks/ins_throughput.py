@@ -60,10 +60,14 @@ def _mesh(n_tracks):
 def _inputs(n_tracks, n_steps, mesh, layout):
     """Per-track initial states and a random-motion IMU record, created on the devices."""
     track = NamedSharding(mesh, PartitionSpec("tracks"))
-    imu_spec = {"time_major": PartitionSpec(None, "tracks"), "batch_first": PartitionSpec("tracks"),
-                "shared": PartitionSpec()}[layout]
-    imu_shape = {"time_major": (n_steps, n_tracks, 6), "batch_first": (n_tracks, n_steps, 6),
-                 "shared": (n_steps, 6)}[layout]
+    imu_spec = {
+        "time_major": PartitionSpec(None, "tracks"),
+        "batch_first": PartitionSpec("tracks"),
+        "shared": PartitionSpec(),
+    }[layout]
+    imu_shape = {"time_major": (n_steps, n_tracks, 6), "batch_first": (n_tracks, n_steps, 6), "shared": (n_steps, 6)}[
+        layout
+    ]
     g = float(earth.gravity(LAT0, H0))
 
     @functools.partial(jax.jit, out_shardings=(track, NamedSharding(mesh, imu_spec)))
@@ -71,8 +75,11 @@ def _inputs(n_tracks, n_steps, mesh, layout):
         k_att, k_imu = jax.random.split(key)
         att = 0.1 * jax.random.normal(k_att, (n_tracks, 3))
         nav = ins.NavState(
-            jnp.full(n_tracks, LAT0), jnp.full(n_tracks, LON0), jnp.full(n_tracks, H0),
-            jnp.zeros((n_tracks, 3)).at[:, 0].set(10.0), rotations.rotvec_exp(att),
+            jnp.full(n_tracks, LAT0),
+            jnp.full(n_tracks, LON0),
+            jnp.full(n_tracks, H0),
+            jnp.zeros((n_tracks, 3)).at[:, 0].set(10.0),
+            rotations.rotvec_exp(att),
         )
         noise = jax.random.normal(k_imu, imu_shape) * jnp.array([0.5, 0.5, 0.5, 0.05, 0.05, 0.05])
         return nav, noise + jnp.array([0.0, 0.0, -g, 0.0, 0.0, 0.0])
@@ -137,8 +144,10 @@ def _steps_for(n_tracks):
 
 
 def main():
-    print(f"jax {jax.__version__}, {len(jax.devices())} CPU devices, float64, dt = {DT} s, "
-          f"output every {DECIMATION} steps; best of {ARGS.repeats}")
+    print(
+        f"jax {jax.__version__}, {len(jax.devices())} CPU devices, float64, dt = {DT} s, "
+        f"output every {DECIMATION} steps; best of {ARGS.repeats}"
+    )
     print(f"{'case':<34}{'tracks':>8}{'devices':>9}{'steps':>9}{'ns/track-step':>15}{'CPU ns':>14}")
 
     def report(case, n_tracks, fn_maker, layout):

@@ -61,8 +61,10 @@ def main():
     m = rough_map()
     prof, P, off = batch(m, a.tracks, a.length)
     devices = jax.devices()
-    print(f"{a.tracks} tracks, N = {a.length}, window +/- {a.window} cells, {jax.default_backend()} "
-          f"({len(devices)} device(s)), dtype {prof.lat.dtype}")
+    print(
+        f"{a.tracks} tracks, N = {a.length}, window +/- {a.window} cells, {jax.default_backend()} "
+        f"({len(devices)} device(s)), dtype {prof.lat.dtype}"
+    )
     for metric in ("msd_demeaned", "mad_demeaned", "msd"):
         params = TercomConfig(profile_length=a.length, window_cells=a.window, metric=metric).params()
         f = jax.jit(jax.vmap(tercom_fix, in_axes=(None, 0, None, 0)), static_argnums=2)

@@ -32,8 +32,16 @@ def comparison(rows):
     for name, s in rows:
         label, conv, n, e, d = PAPER[name]
         m = s.mean_abs_error_ned_m
-        body.append([label, f"{s.n_converged}/{s.n_tracks} ({conv}/100)", f"{m[0]:.1f} ({n})",
-                     f"{m[1]:.1f} ({e})", f"{m[2]:.1f} ({d})", f"{s.cep50_m:.1f}"])
+        body.append(
+            [
+                label,
+                f"{s.n_converged}/{s.n_tracks} ({conv}/100)",
+                f"{m[0]:.1f} ({n})",
+                f"{m[1]:.1f} ({e})",
+                f"{m[2]:.1f} ({d})",
+                f"{s.cep50_m:.1f}",
+            ]
+        )
     return report.markdown(head, body)
 
 
@@ -51,15 +59,18 @@ def main(argv=None):
         path = out / f"{name}.h5"
         truth, terrain_map = tanjax.simulate_truth(cfg, return_map=True)
         with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
-            res = tanjax.run(cfg, truth=truth, terrain_map=terrain_map, n_tracks=n, writer=writer,
-                             keep_output=False, progress=True)
+            res = tanjax.run(
+                cfg, truth=truth, terrain_map=terrain_map, n_tracks=n, writer=writer, keep_output=False, progress=True
+            )
             writer.finish(res)
         print(f"{name}: {res.summary.n_converged}/{n} converged", file=sys.stderr)
         rows.append((name, res.summary))
         files.append(path)
     table = comparison(rows)
     print(table)
-    (out / "table2.md").write_text(table + "\n\n" + report.table([(str(p), s) for p, (_, s) in zip(files, rows)]) + "\n")
+    (out / "table2.md").write_text(
+        table + "\n\n" + report.table([(str(p), s) for p, (_, s) in zip(files, rows)]) + "\n"
+    )
     (out / "table2.csv").write_text(report.csv([(n, s) for n, s in rows]) + "\n")
     if args.figures:
         report.figures(files, out / "figures")

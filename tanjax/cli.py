@@ -64,8 +64,16 @@ def cmd_run(args):
         out = Path.cwd() / out
     truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
     with io.ResultsWriter(out, config, n, seed) if writes else contextlib.nullcontext() as writer:
-        results = tanjax.run(config, truth=truth, terrain_map=terrain_map, n_tracks=n, seed=seed,
-                             writer=writer, keep_output=False, progress=writes and not args.quiet)
+        results = tanjax.run(
+            config,
+            truth=truth,
+            terrain_map=terrain_map,
+            n_tracks=n,
+            seed=seed,
+            writer=writer,
+            keep_output=False,
+            progress=writes and not args.quiet,
+        )
         if writes:
             writer.finish(results)
     if writes:

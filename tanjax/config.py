@@ -230,10 +230,7 @@ def from_dict(data, source="<config>", base_dir="."):
     for section in data:
         if section not in SECTIONS:
             raise ConfigError(f"{source}: [{section}]: unknown section (known: {', '.join(SECTIONS)})")
-    sections = {
-        name: build_section(cls, data.get(name, {}), f"{source}: {name}")
-        for name, cls in SECTIONS.items()
-    }
+    sections = {name: build_section(cls, data.get(name, {}), f"{source}: {name}") for name, cls in SECTIONS.items()}
     return Config(**sections, source=str(source), base_dir=str(base_dir), text=dumps(data))
 
 

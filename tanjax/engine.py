@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from tanjax import earth, filter as filt, ins, metrics, sensors, tan
+from tanjax import earth, ins, metrics, sensors, tan
+from tanjax import filter as filt
 from tanjax.config import Config, ConfigError
 from tanjax.rotations import dcm_from_euler, dot3, mat3, rotvec_log
 from tanjax.scenario import initial_nav
@@ -177,12 +178,19 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
     t = np.arange(1, n_epochs + 1) * s.dt_epoch
     real = np.arange(1, n_epochs + 1) * I <= n_real
     a = config.aiding
-    masks = np.stack(
-        [_in_windows(t, a.odometer), _in_windows(t, a.baro), _in_windows(t, a.gps),
-         _in_windows(t, a.nonholonomic),
-         _in_windows(t, a.tercom) & (np.arange(1, n_epochs + 1) % s.epochs_per_sample == 0)],
-        axis=-1,
-    ) & real[:, None]
+    masks = (
+        np.stack(
+            [
+                _in_windows(t, a.odometer),
+                _in_windows(t, a.baro),
+                _in_windows(t, a.gps),
+                _in_windows(t, a.nonholonomic),
+                _in_windows(t, a.tercom) & (np.arange(1, n_epochs + 1) % s.epochs_per_sample == 0),
+            ],
+            axis=-1,
+        )
+        & real[:, None]
+    )
     t_fix = fix_times(s)
     fix_mask = _in_windows(t_fix, a.tercom) & (t_fix <= s.n_outputs * s.epochs_per_output * s.dt_epoch + 1e-9)
     out_idx = ends[E - 1 :: E]
@@ -202,7 +210,6 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
         truth_C_out=jnp.asarray(C_out).reshape(B, O, 3, 3),
         nav0=initial_nav(truth),
     )
-
 
 
 class TrackState(NamedTuple):
@@ -279,7 +286,9 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
         baro, h_baro = sensors.baro_measure(baro, p.baro, draw("baro", sensors.BARO_NOISE_DIM), h, s.dt_epoch)
         est, _ = filt.update_baro(est, h_baro, p.filter, m_baro)
         speed_true = jnp.sqrt(dot3(v, v))
-        odo, speed = sensors.odometer_measure(odo, p.odometer, draw("odometer", sensors.ODOMETER_NOISE_DIM), speed_true, s.dt_epoch)
+        odo, speed = sensors.odometer_measure(
+            odo, p.odometer, draw("odometer", sensors.ODOMETER_NOISE_DIM), speed_true, s.dt_epoch
+        )
         est, _ = filt.update_odometer(est, speed, p.filter, m_odo)
         est, _ = filt.update_nonholonomic(est, p.filter, m_nhc)
         if s.gps:
@@ -308,16 +317,27 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
             earth.geodetic_to_ned_offset(lat, lon, h, nav.lat, nav.lon, nav.h),
             nav.v_ned - v,
             rotvec_log(mat3(nav.C_bn, C_true.T)),
-            sigma[0:3], sigma[3:6], sigma[6:9],
+            sigma[0:3],
+            sigma[3:6],
+            sigma[6:9],
         )
         return carry, out
 
     # Block b of the shared inputs (b may be traced: one compile serves every block).
     at = lambda a: jax.lax.dynamic_index_in_dim(a, b, keepdims=False)
-    epoch_xs = tuple(at(a) for a in (
-        shared.epoch, shared.t_epoch, shared.truth_lat, shared.truth_lon, shared.truth_h,
-        shared.truth_v, shared.masks, shared.imu,
-    ))
+    epoch_xs = tuple(
+        at(a)
+        for a in (
+            shared.epoch,
+            shared.t_epoch,
+            shared.truth_lat,
+            shared.truth_lon,
+            shared.truth_h,
+            shared.truth_v,
+            shared.masks,
+            shared.imu,
+        )
+    )
     fix_mask = at(shared.fix_mask)
     state, out = jax.lax.scan(_output_step, state, (epoch_xs, at(shared.truth_C_out)))
     if not s.tercom:
@@ -343,6 +363,7 @@ def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
     """Host arrays of the blocks, stacked on the axis after the track axis `axis`
     ([..., n, B, O, ...]), as a TrackOutput: the output epochs flattened and the padded
     tail dropped."""
+
     def flat(a):
         a = a.reshape(a.shape[: axis + 1] + (-1,) + a.shape[axis + 3 :])
         return a[(slice(None),) * (axis + 1) + (slice(schedule.n_outputs),)]
@@ -500,8 +521,7 @@ def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=
             count = min(chunk, n_tracks - start)
             keys = np.asarray(track_keys(seed, start, chunk))  # a full chunk: one compiled shape
             futures = [
-                pool.submit(_device, d, keys[i : i + per_device], min(per_device, max(0, count - i)))
-                for d, i in slots
+                pool.submit(_device, d, keys[i : i + per_device], min(per_device, max(0, count - i))) for d, i in slots
             ]
             try:
                 parts = [f.result() for f in futures]
@@ -532,8 +552,17 @@ def _gather(parts, local, mesh, axis):
     return jax.tree.map(_global, *parts)
 
 
-def run(config: Config, truth=None, terrain_map=None, n_tracks=None, seed=None, writer=None,
-        keep_output=True, progress=False, devices=None) -> Results:
+def run(
+    config: Config,
+    truth=None,
+    terrain_map=None,
+    n_tracks=None,
+    seed=None,
+    writer=None,
+    keep_output=True,
+    progress=False,
+    devices=None,
+) -> Results:
     """Run a Monte Carlo study: truth once, then chunks of tracks over the devices (`chunks`).
 
     `writer` (see `tanjax.io.ResultsWriter`) receives each chunk as it finishes, so a run
@@ -549,8 +578,9 @@ def run(config: Config, truth=None, terrain_map=None, n_tracks=None, seed=None, 
     time_s, window = output_times(schedule), stats_window(config, schedule)
     parts, stats = [], []
     with _progress(n_tracks, progress) as bar:
-        for start, count, out in chunks(progs, shared, params, n_tracks, seed, config.monte_carlo.chunk_size,
-                                        devices, bar.update):
+        for start, count, out in chunks(
+            progs, shared, params, n_tracks, seed, config.monte_carlo.chunk_size, devices, bar.update
+        ):
             st = metrics.track_stats(
                 out.pos_err, time_s, window, config.output.divergence_m, config.output.convergence_window_s
             )
@@ -561,8 +591,9 @@ def run(config: Config, truth=None, terrain_map=None, n_tracks=None, seed=None, 
                 parts.append(out)
     all_stats = metrics.concatenate(stats)
     output = jax.tree.map(lambda *a: np.concatenate(a), *parts) if keep_output else None
-    return Results(time_s, output, fix_times(schedule), all_stats, metrics.summarize(all_stats, window),
-                   config, seed, n_tracks)
+    return Results(
+        time_s, output, fix_times(schedule), all_stats, metrics.summarize(all_stats, window), config, seed, n_tracks
+    )
 
 
 class _progress:
@@ -571,8 +602,13 @@ class _progress:
     def __init__(self, total, enabled):
         from tqdm import tqdm
 
-        self._bar = tqdm(total=total, unit="track", disable=not enabled, dynamic_ncols=True,
-                         bar_format="{l_bar}{bar}| {n:.0f}/{total} [{elapsed}<{remaining}]")
+        self._bar = tqdm(
+            total=total,
+            unit="track",
+            disable=not enabled,
+            dynamic_ncols=True,
+            bar_format="{l_bar}{bar}| {n:.0f}/{total} [{elapsed}<{remaining}]",
+        )
         self._lock = threading.Lock()
 
     def update(self, n):

@@ -50,9 +50,7 @@ class NavRates(NamedTuple):
 
 def nav_rates(lat, h, v_ned):
     """Earth rate, transport rate and gravity in NED (evaluated at the start of a step)."""
-    return NavRates(
-        earth.earth_rate_ned(lat), earth.transport_rate_ned(lat, h, v_ned), earth.gravity_ned(lat, h)
-    )
+    return NavRates(earth.earth_rate_ned(lat), earth.transport_rate_ned(lat, h, v_ned), earth.gravity_ned(lat, h))
 
 
 def _nav_rotation(w_in, dt):
@@ -166,17 +164,13 @@ def strapdown(
             f_b, w_ib = f_b / dt, w_ib / dt
         nav = step(nav, f_b, w_ib, dt, hold_vertical)
         done = k + 1
-        out = jax.lax.cond(
-            done % decimation == 0, _store, lambda out, *_: out, out, nav, done // decimation
-        )
+        out = jax.lax.cond(done % decimation == 0, _store, lambda out, *_: out, out, nav, done // decimation)
         return (nav, previous, out), None
 
     leaves = [jnp.asarray(x) for x in initial]
     dtype = jnp.result_type(imu, *leaves)  # the buffers must hold what `step` returns
     initial = NavState(*(x.astype(dtype) for x in leaves))
-    out = jax.tree.map(
-        lambda x: jnp.zeros((n_steps // decimation + 1,) + x.shape, x.dtype).at[0].set(x), initial
-    )
+    out = jax.tree.map(lambda x: jnp.zeros((n_steps // decimation + 1,) + x.shape, x.dtype).at[0].set(x), initial)
     previous = jnp.zeros_like(imu[0]) if coning else None
     carry = (initial, previous, out)
     (_, _, out), _ = jax.lax.scan(_imu_step, carry, (jnp.arange(n_steps), imu))

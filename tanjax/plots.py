@@ -81,7 +81,9 @@ def plot_cep_histogram(res, ax=None, bins=20):
     radial = np.hypot(res.pos_err[:, -1, 0], res.pos_err[:, -1, 1])
     ax.hist(radial, bins=bins, color="steelblue", edgecolor="white")
     for q, ls in ((0.5, "-"), (0.9, "--")):
-        ax.axvline(np.quantile(radial, q), color="k", ls=ls, lw=0.9, label=f"CEP{int(q * 100)} {np.quantile(radial, q):.0f} m")
+        ax.axvline(
+            np.quantile(radial, q), color="k", ls=ls, lw=0.9, label=f"CEP{int(q * 100)} {np.quantile(radial, q):.0f} m"
+        )
     ax.set_xlabel("final horizontal error (m)")
     ax.set_ylabel("tracks")
     ax.set_title(f"final CEP error, {radial.size} tracks")

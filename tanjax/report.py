@@ -7,16 +7,34 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = (
-    "run", "tracks", "converged", "north_mean_m", "east_mean_m", "down_mean_m",
-    "north_rms_m", "east_rms_m", "down_rms_m", "cep50_m", "cep90_m", "window_s",
+    "run",
+    "tracks",
+    "converged",
+    "north_mean_m",
+    "east_mean_m",
+    "down_mean_m",
+    "north_rms_m",
+    "east_rms_m",
+    "down_rms_m",
+    "cep50_m",
+    "cep90_m",
+    "window_s",
 )
 
 
 def _row(label, s):
     m, r = np.asarray(s.mean_abs_error_ned_m), np.asarray(s.rms_error_ned_m)
     w = np.asarray(s.window_s)
-    return [label, s.n_tracks, s.n_converged, *(f"{x:.1f}" for x in m), *(f"{x:.1f}" for x in r),
-            f"{s.cep50_m:.1f}", f"{s.cep90_m:.1f}", f"{w[0]:g}-{w[1]:g}"]
+    return [
+        label,
+        s.n_tracks,
+        s.n_converged,
+        *(f"{x:.1f}" for x in m),
+        *(f"{x:.1f}" for x in r),
+        f"{s.cep50_m:.1f}",
+        f"{s.cep90_m:.1f}",
+        f"{w[0]:g}-{w[1]:g}",
+    ]
 
 
 def markdown(head, body):
@@ -28,8 +46,20 @@ def markdown(head, body):
 
 def table(rows):
     """Markdown table of (label, Summary) pairs: means over converged tracks, as Table 2."""
-    head = ["run", "tracks", "converged", "N mean (m)", "E mean (m)", "D mean (m)",
-            "N rms (m)", "E rms (m)", "D rms (m)", "CEP50 (m)", "CEP90 (m)", "window (s)"]
+    head = [
+        "run",
+        "tracks",
+        "converged",
+        "N mean (m)",
+        "E mean (m)",
+        "D mean (m)",
+        "N rms (m)",
+        "E rms (m)",
+        "D rms (m)",
+        "CEP50 (m)",
+        "CEP90 (m)",
+        "window (s)",
+    ]
     return markdown(head, [[str(c) for c in _row(label, s)] for label, s in rows])
 
 

@@ -61,10 +61,20 @@ INDEX = "index.csv"
 POINTS_DIR = "points"
 ROUGHNESS = ("sigma_t_m", "sigma_z_m", "sigma_z_area_m")
 METRICS = (
-    "n_tracks", "n_converged", "convergence_rate",
-    "mean_north_m", "mean_east_m", "mean_down_m", "mean_horizontal_m",
-    "rms_north_m", "rms_east_m", "rms_down_m", "rms_horizontal_m",
-    "cep50_m", "cep90_m", *ROUGHNESS,
+    "n_tracks",
+    "n_converged",
+    "convergence_rate",
+    "mean_north_m",
+    "mean_east_m",
+    "mean_down_m",
+    "mean_horizontal_m",
+    "rms_north_m",
+    "rms_east_m",
+    "rms_down_m",
+    "rms_horizontal_m",
+    "cep50_m",
+    "cep90_m",
+    *ROUGHNESS,
 )
 _TOP_KEYS = ("base", "mode", "axes", "set")
 _READ_TRACKS = 1024  # tracks per read when the index reduces a results file
@@ -251,8 +261,13 @@ def _prepare(point: Point, terrains: _Terrains) -> _Prepared:
     truth, terrain_map = terrains.truth(c), terrains.map(c)
     schedule = engine.make_schedule(c, truth, terrain_map)
     return _Prepared(
-        point, schedule, engine.shared_inputs(c, truth, schedule), engine.build_params(c, terrain_map),
-        engine.output_times(schedule), engine.fix_times(schedule), engine.stats_window(c, schedule),
+        point,
+        schedule,
+        engine.shared_inputs(c, truth, schedule),
+        engine.build_params(c, terrain_map),
+        engine.output_times(schedule),
+        engine.fix_times(schedule),
+        engine.stats_window(c, schedule),
     )
 
 
@@ -309,8 +324,11 @@ def _run_batch(batch, size, paths, on_finished):
         for i, m in enumerate(batch):
             st = metrics.concatenate(stats[i])
             writer, own = writers[i]
-            writer.finish(engine.Results(m.time_s, None, m.fix_time_s, st, metrics.summarize(st, m.window),
-                                         m.point.config, seed, n))
+            writer.finish(
+                engine.Results(
+                    m.time_s, None, m.fix_time_s, st, metrics.summarize(st, m.window), m.point.config, seed, n
+                )
+            )
             own.close()  # renames the file into place
             on_finished(m.point)
 
@@ -341,8 +359,11 @@ def _is_finished(path, point: Point):
         seed, n = int(a["seed"]), int(a["n_tracks"])
     mc = point.config.monte_carlo
     if text != point.config.text or seed != mc.seed or n != mc.n_tracks:
-        what = _difference(text, point.config.text) if text != point.config.text else (
-            f"stored: seed {seed}, n_tracks {n}; this sweep: seed {mc.seed}, n_tracks {mc.n_tracks}")
+        what = (
+            _difference(text, point.config.text)
+            if text != point.config.text
+            else (f"stored: seed {seed}, n_tracks {n}; this sweep: seed {mc.seed}, n_tracks {mc.n_tracks}")
+        )
         raise ConfigError(
             f"{path}: finished point {point.id} was run with a different config ({what}); "
             f"it is never overwritten: use another --out directory or remove the file"
@@ -378,9 +399,16 @@ def _index_row(point: Point, path, roughness):
     s = io.read_summary(path)
     mean, rms = np.asarray(s.mean_abs_error_ned_m), np.asarray(s.rms_error_ned_m)
     values = (
-        s.n_tracks, s.n_converged, s.n_converged / s.n_tracks,
-        *mean, _mean_horizontal(path, s.window_s), *rms, float(np.hypot(rms[0], rms[1])),
-        s.cep50_m, s.cep90_m, *roughness,
+        s.n_tracks,
+        s.n_converged,
+        s.n_converged / s.n_tracks,
+        *mean,
+        _mean_horizontal(path, s.window_s),
+        *rms,
+        float(np.hypot(rms[0], rms[1])),
+        s.cep50_m,
+        s.cep90_m,
+        *roughness,
     )
     row = {"point": point.id, **point.values}
     row.update((k, int(v) if k.startswith("n_") else float(v)) for k, v in zip(METRICS, values))
@@ -429,8 +457,10 @@ def run_sweep(sweep_path, out_dir, progress=False, overrides=()) -> int:
     n_devices = len(jax.devices())
     batched = [_batches(g, n_devices) for g in groups.values()]
     log = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
-    log(f"{sweep.path}: {len(points)} points, {len(finished)} finished; {len(pending)} to run as "
-        f"{len(groups)} compiled shape(s) in {sum(len(b) for _, b in batched)} batch(es) on {n_devices} device(s)")
+    log(
+        f"{sweep.path}: {len(points)} points, {len(finished)} finished; {len(pending)} to run as "
+        f"{len(groups)} compiled shape(s) in {sum(len(b) for _, b in batched)} batch(es) on {n_devices} device(s)"
+    )
 
     rows = {p.id: _index_row(p, paths[p.id], rough[p.id]) for p in points if p.id in finished}
     write = lambda: _write_index(out, sweep.axes, [rows[p.id] for p in points if p.id in rows])
@@ -442,8 +472,10 @@ def run_sweep(sweep_path, out_dir, progress=False, overrides=()) -> int:
         rows[point.id] = r = _index_row(point, paths[point.id], rough[point.id])
         write()
         values = ", ".join(f"{k}={v}" for k, v in point.values.items())
-        log(f"{point.id} ({values}): {r['n_converged']}/{r['n_tracks']} converged, mean horizontal "
-            f"{r['mean_horizontal_m']:.1f} m [{time.perf_counter() - t0:.0f} s]")
+        log(
+            f"{point.id} ({values}): {r['n_converged']}/{r['n_tracks']} converged, mean horizontal "
+            f"{r['mean_horizontal_m']:.1f} m [{time.perf_counter() - t0:.0f} s]"
+        )
 
     for size, batches in batched:
         for batch in batches:
@@ -488,17 +520,47 @@ def _fmt(v):
 
 def index_table(axes, rows):
     """The index as a markdown table."""
-    head = ["point", *axes, "tracks", "converged", "rate", "N mean (m)", "E mean (m)", "D mean (m)",
-            "horiz. mean (m)", "horiz. rms (m)", "CEP50 (m)", "CEP90 (m)", "sigma_T (m)", "sigma_Z (m)",
-            "sigma_Z area (m)"]
-    cols = ["point", *axes, "n_tracks", "n_converged", "convergence_rate", "mean_north_m", "mean_east_m",
-            "mean_down_m", "mean_horizontal_m", "rms_horizontal_m", "cep50_m", "cep90_m", *ROUGHNESS]
+    head = [
+        "point",
+        *axes,
+        "tracks",
+        "converged",
+        "rate",
+        "N mean (m)",
+        "E mean (m)",
+        "D mean (m)",
+        "horiz. mean (m)",
+        "horiz. rms (m)",
+        "CEP50 (m)",
+        "CEP90 (m)",
+        "sigma_T (m)",
+        "sigma_Z (m)",
+        "sigma_Z area (m)",
+    ]
+    cols = [
+        "point",
+        *axes,
+        "n_tracks",
+        "n_converged",
+        "convergence_rate",
+        "mean_north_m",
+        "mean_east_m",
+        "mean_down_m",
+        "mean_horizontal_m",
+        "rms_horizontal_m",
+        "cep50_m",
+        "cep90_m",
+        *ROUGHNESS,
+    ]
     return markdown(head, [[_fmt(r[c]) for c in cols] for r in rows])
 
 
 _Y = (("convergence_rate", "convergence rate"), ("mean_horizontal_m", "mean horizontal error (m)"))
-_X_ROUGH = (("sigma_t_m", "measured sigma_T (m)"), ("sigma_z_m", "measured sigma_Z (m)"),
-            ("sigma_z_area_m", "measured sigma_Z area (m)"))
+_X_ROUGH = (
+    ("sigma_t_m", "measured sigma_T (m)"),
+    ("sigma_z_m", "measured sigma_Z (m)"),
+    ("sigma_z_area_m", "measured sigma_Z area (m)"),
+)
 
 
 def _is_number(v):
@@ -541,8 +603,13 @@ def sweep_figures(axes, rows):
         name = axis.replace(".", "_")
         panels = [(name, [(axis, axis)], f"sweep over {axis}")]
         if axis.startswith("terrain."):
-            panels.append((f"{name}_roughness", list(_X_ROUGH),
-                           f"sweep over {axis}: roughness measured along the map's standard profile"))
+            panels.append(
+                (
+                    f"{name}_roughness",
+                    list(_X_ROUGH),
+                    f"sweep over {axis}: roughness measured along the map's standard profile",
+                )
+            )
         for fig_name, xset, title in panels:
             fig = Figure(figsize=(max(6.0, 4.5 * len(xset)), 6.5), layout="constrained")
             grid = fig.subplots(2, len(xset), squeeze=False)

@@ -31,8 +31,10 @@ def test_report_table_csv_and_figures(results_file, tmp_path, capsys):
     assert lines[1].split(",")[1] == "6"
     assert cli.main(["report", str(results_file), "--figures", str(tmp_path / "figs")]) == 0
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert names == sorted(f"small_{n}.png" for n in
-                           ("cep_histogram", "north_error", "east_error", "down_error", "pitch", "terrain_profile"))
+    assert names == sorted(
+        f"small_{n}.png"
+        for n in ("cep_histogram", "north_error", "east_error", "down_error", "pitch", "terrain_profile")
+    )
 
 
 @pytest.mark.parametrize(
@@ -56,7 +58,10 @@ def test_bad_input_is_one_line_exit_2_nothing_written(small_config_path, tmp_pat
     "extra, fragment",
     [
         (["--coordinator", "localhost:1"], "--coordinator, --num-processes and --process-id go together"),
-        (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "--process-id 2: must be in 0 .. 1"),
+        (
+            ["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"],
+            "--process-id 2: must be in 0 .. 1",
+        ),
     ],
 )
 def test_bad_multiprocess_flags_exit_2_before_anything_starts(small_config_path, tmp_path, capsys, extra, fragment):
@@ -94,8 +99,9 @@ def test_notebook_executes_on_a_small_run(results_file):
     nb = nbformat.read(ROOT / "notebooks" / "table2.ipynb", as_version=4)
     os.environ["TANJAX_RESULTS"] = str(results_file)
     try:
-        nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                                resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+        nbclient.NotebookClient(
+            nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}
+        ).execute()
     finally:
         del os.environ["TANJAX_RESULTS"]
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]

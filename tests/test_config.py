@@ -61,8 +61,10 @@ def test_text_round_trips(tmp_path):
     """The stored config text (written into results files) rebuilds the same Config."""
     import tomllib
 
-    cfg = load_config(write(tmp_path, "[scenario]\nduration_s = 60.0\n[aiding]\ntercom = [[10.0, 60.0]]\n"),
-                      overrides=["imu.grade=paper_high"])
+    cfg = load_config(
+        write(tmp_path, "[scenario]\nduration_s = 60.0\n[aiding]\ntercom = [[10.0, 60.0]]\n"),
+        overrides=["imu.grade=paper_high"],
+    )
     again = from_dict(tomllib.loads(cfg.text))
     for name in ("scenario", "imu", "aiding", "tercom", "filter"):
         assert getattr(again, name) == getattr(cfg, name)

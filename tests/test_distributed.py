@@ -24,10 +24,27 @@ def test_two_processes_give_the_one_process_results(tmp_path, small_config_path,
     out = tmp_path / "r.h5"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
     address = f"localhost:{_free_port()}"
-    cmd = [sys.executable, "-m", "tanjax.cli", "run", str(small_config_path), "--tracks", "6", "--out", str(out),
-           "--quiet", "--coordinator", address, "--num-processes", "2", "--process-id"]
-    procs = [subprocess.Popen(cmd + [str(i)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for i in range(2)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "tanjax.cli",
+        "run",
+        str(small_config_path),
+        "--tracks",
+        "6",
+        "--out",
+        str(out),
+        "--quiet",
+        "--coordinator",
+        address,
+        "--num-processes",
+        "2",
+        "--process-id",
+    ]
+    procs = [
+        subprocess.Popen(cmd + [str(i)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for i in range(2)
+    ]
     logs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], logs
     assert f"wrote {out}" in logs[0] and "wrote" not in logs[1]

@@ -5,10 +5,9 @@ references (the closed-form normal gravity of the level ellipsoid, Heikkinen's c
 ECEF -> geodetic inverse, finite differences of `geodetic_to_ecef`) are written here in NumPy.
 """
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import jax.numpy as jnp
 
 from tanjax import earth
 
@@ -43,8 +42,13 @@ def test_sin_cos_lat_against_long_double_sin_and_cos():
     # Dense over [-pi/2, pi/2], plus the poles, the pi/4 switch and its neighbours, tiny
     # latitudes. Reference: np.sin/np.cos in long double (eps 1e-19).
     q = np.pi / 4
-    lat = np.concatenate([np.linspace(-np.pi / 2, np.pi / 2, 400001), [np.pi / 2, -np.pi / 2, 0.0, 1e-300, -1e-20],
-                          [q, np.nextafter(q, 0), np.nextafter(q, 1), -q, np.nextafter(-q, 0), np.nextafter(-q, -1)]])
+    lat = np.concatenate(
+        [
+            np.linspace(-np.pi / 2, np.pi / 2, 400001),
+            [np.pi / 2, -np.pi / 2, 0.0, 1e-300, -1e-20],
+            [q, np.nextafter(q, 0), np.nextafter(q, 1), -q, np.nextafter(-q, 0), np.nextafter(-q, -1)],
+        ]
+    )
     s, c = (np.asarray(x) for x in earth.sin_cos_lat(jnp.asarray(lat)))
     ref_s, ref_c = np.sin(lat.astype(np.longdouble)), np.cos(lat.astype(np.longdouble))
 
@@ -92,8 +96,14 @@ def _normal_gravity_closed_form(lat, h):
     beta = np.arctan2(z * np.sqrt(u * u + lin_e**2), u * p)
     ue2 = u * u + lin_e**2
     wfac = np.sqrt((u * u + lin_e**2 * np.sin(beta) ** 2) / ue2)
-    g_u = -(gm / ue2 + w * w * a * a * lin_e / ue2 * q_prime(u) / q(b) * (0.5 * np.sin(beta) ** 2 - 1.0 / 6.0)
-            - w * w * u * np.cos(beta) ** 2) / wfac
+    g_u = (
+        -(
+            gm / ue2
+            + w * w * a * a * lin_e / ue2 * q_prime(u) / q(b) * (0.5 * np.sin(beta) ** 2 - 1.0 / 6.0)
+            - w * w * u * np.cos(beta) ** 2
+        )
+        / wfac
+    )
     g_b = (w * w * a * a / np.sqrt(ue2) * q(u) / q(b) - w * w * np.sqrt(ue2)) * np.sin(beta) * np.cos(beta) / wfac
     return np.hypot(g_u, g_b)
 
@@ -104,7 +114,9 @@ def test_normal_gravity_at_equator_and_pole():
     assert float(earth.gravity(np.pi / 2, 0.0)) == pytest.approx(GAMMA_P_PUB, abs=2e-10)
     # k follows from its definition (b gamma_p - a gamma_e) / (a gamma_e); the published
     # gammas carry 1e-10 rounding, i.e. 1e-11 relative.
-    assert earth.K_SOMIGLIANA == pytest.approx((B_PUB * GAMMA_P_PUB - A_PUB * GAMMA_E_PUB) / (A_PUB * GAMMA_E_PUB), abs=3e-11)
+    assert earth.K_SOMIGLIANA == pytest.approx(
+        (B_PUB * GAMMA_P_PUB - A_PUB * GAMMA_E_PUB) / (A_PUB * GAMMA_E_PUB), abs=3e-11
+    )
 
 
 def test_gravity_against_closed_form_normal_gravity():
@@ -136,13 +148,15 @@ def test_ecef_of_known_points():
     h = jnp.array([0.0, 1000.0, 0.0, 0.0, 0.0])
     s = np.sqrt(0.5)
     rn45 = 6388838.2901
-    expected = np.array([
-        [A_PUB, 0.0, 0.0],
-        [0.0, A_PUB + 1000.0, 0.0],
-        [0.0, 0.0, B_PUB],
-        [rn45 * s, 0.0, rn45 * (1.0 - E2_PUB) * s],
-        [-rn45 * s, 0.0, -rn45 * (1.0 - E2_PUB) * s],
-    ])
+    expected = np.array(
+        [
+            [A_PUB, 0.0, 0.0],
+            [0.0, A_PUB + 1000.0, 0.0],
+            [0.0, 0.0, B_PUB],
+            [rn45 * s, 0.0, rn45 * (1.0 - E2_PUB) * s],
+            [-rn45 * s, 0.0, -rn45 * (1.0 - E2_PUB) * s],
+        ]
+    )
     np.testing.assert_allclose(np.asarray(earth.geodetic_to_ecef(lat, lon, h)), expected, rtol=0, atol=2e-4)
 
 

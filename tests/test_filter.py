@@ -8,14 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _closed_loop import level_trajectory, turning_profile
 from scipy.stats import chi2
 
 from tanjax import earth, ins, sensors
 from tanjax import filter as filt
 from tanjax.filter import _measurements as meas_models
 from tanjax.rotations import dcm_from_euler, mat3, rotvec_log
-
-from _closed_loop import level_trajectory, turning_profile
 
 IMU = sensors.imu_grade("paper_low")
 BARO = sensors.BaroConfig().params()
@@ -31,17 +30,20 @@ def moving_estimate(seed, P=None):
     """A tilted, moving estimate with non-zero biases and clock, and a random SPD P
     (NumPy draws: eager jax.random would compile a kernel per shape)."""
     nav = ins.NavState(
-        jnp.asarray(0.6), jnp.asarray(0.2), jnp.asarray(350.0), jnp.array([12.0, -15.0, 0.8]),
+        jnp.asarray(0.6),
+        jnp.asarray(0.2),
+        jnp.asarray(350.0),
+        jnp.array([12.0, -15.0, 0.8]),
         jnp.asarray(np.asarray(dcm_from_euler(0.05, -0.03, 2.2))),
     )
     if P is None:
         a = np.random.default_rng(seed).normal(size=(17, 17)) * 0.3
         P = jnp.asarray(a @ a.T + 0.05 * np.eye(17))
-    return filt.Estimate(nav, jnp.array([1e-3, -2e-3, 5e-4]), jnp.array([1e-6, 2e-6, -3e-6]),
-                         jnp.array([35.0, 0.4]), P)
+    return filt.Estimate(nav, jnp.array([1e-3, -2e-3, 5e-4]), jnp.array([1e-6, 2e-6, -3e-6]), jnp.array([35.0, 0.4]), P)
 
 
 # --- the error model against the nonlinear INS -------------------------------------------
+
 
 def test_linear_error_model_matches_two_strapdown_runs():
     """Each INS error state alone (and all together), propagated 60 s by the product of the
@@ -60,8 +62,13 @@ def test_linear_error_model_matches_two_strapdown_runs():
     """
     dt, ipe, T = 0.02, 50, 60.0
     n = int(T / dt)
-    traj = level_trajectory(20.0, turning_profile(n, dt, leg_s=15.0, turn_s=10.0, rate_deg_s=9.0), dt,
-                            roll=np.deg2rad(5.0), pitch=np.deg2rad(-3.0))
+    traj = level_trajectory(
+        20.0,
+        turning_profile(n, dt, leg_s=15.0, turn_s=10.0, rate_deg_s=9.0),
+        dt,
+        roll=np.deg2rad(5.0),
+        pitch=np.deg2rad(-3.0),
+    )
     noise = params().noise
     nav0 = jax.tree.map(lambda a: a[0], traj.nav)
     truth = jax.tree.map(lambda a: a[::ipe], traj.nav)
@@ -74,8 +81,13 @@ def test_linear_error_model_matches_two_strapdown_runs():
         imu = traj.imu + (-e0[9:15])  # bias estimate 0, so the bias error is -bias
         out = ins.strapdown(nav, imu, dt, decimation=ipe)
         nonlinear = jnp.concatenate(
-            [earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, out.lat, out.lon, out.h),
-             out.v_ned - truth.v_ned, rotvec_log(mat3(out.C_bn, jnp.swapaxes(truth.C_bn, -1, -2)))], -1)
+            [
+                earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, out.lat, out.lon, out.h),
+                out.v_ned - truth.v_ned,
+                rotvec_log(mat3(out.C_bn, jnp.swapaxes(truth.C_bn, -1, -2))),
+            ],
+            -1,
+        )
         mean = imu.reshape(-1, ipe, 6).mean(1)
         ends = jax.tree.map(lambda a: a[1:], out)
         phis = jax.vmap(lambda nv, m: filt.transition(nv, m[:3], m[3:], ipe * dt, noise)[0])(ends, mean)
@@ -92,8 +104,8 @@ def test_linear_error_model_matches_two_strapdown_runs():
     floors = {0: 1e-6, 3: 1e-9, 6: 1e-11}
     for i in range(e0.shape[0]):
         for g, floor in floors.items():
-            peak = np.abs(nonlinear[i, :, g:g + 3]).max()
-            err = np.abs(nonlinear[i, :, g:g + 3] - linear[i, :, g:g + 3]).max()
+            peak = np.abs(nonlinear[i, :, g : g + 3]).max()
+            err = np.abs(nonlinear[i, :, g : g + 3] - linear[i, :, g : g + 3]).max()
             assert err <= 5e-3 * peak + floor, (i, g, err, peak)
     # The responses are not trivially small: 1 mg of bias gives ~18 m in 60 s.
     assert np.abs(nonlinear[9, -1, 0:3]).max() > 10.0
@@ -135,13 +147,15 @@ def test_predict_propagates_estimates_and_keeps_P_symmetric():
         np.testing.assert_allclose(out.gyro_bias, a_gyr * est.gyro_bias, rtol=1e-5)
         tau = GPS.clock_drift_tau
         drift = est.clock[1]
-        np.testing.assert_allclose(out.clock, [est.clock[0] + tau * (1 - np.exp(-1 / tau)) * drift,
-                                               np.exp(-1 / tau) * drift], rtol=1e-5)
+        np.testing.assert_allclose(
+            out.clock, [est.clock[0] + tau * (1 - np.exp(-1 / tau)) * drift, np.exp(-1 / tau) * drift], rtol=1e-5
+        )
         assert np.array_equal(np.asarray(out.P), np.asarray(out.P).T)
         assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(out.nav), jax.tree.leaves(est.nav)))
 
 
 # --- measurement models ------------------------------------------------------------------
+
 
 def _with_error(est, e):
     """The estimate whose error state is e (feedback removes -e, i.e. adds e)."""
@@ -158,8 +172,9 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     p = params()
     const = sensors.gps_constellation()
     r_u = earth.geodetic_to_ecef(est.nav.lat, est.nav.lon, est.nav.h)
-    _, gps_meas = jax.jit(sensors.gps_measure)(sensors.init_gps(jax.random.PRNGKey(3), GPS), GPS, jnp.zeros(50),
-                                               const, r_u, 100.0, 1.0)
+    _, gps_meas = jax.jit(sensors.gps_measure)(
+        sensors.init_gps(jax.random.PRNGKey(3), GPS), GPS, jnp.zeros(50), const, r_u, 100.0, 1.0
+    )
     fix2 = filt.PositionFix(est.nav.lat + 1e-6, est.nav.lon - 2e-6, jnp.diag(jnp.array([25.0, 16.0])))
     fix3 = filt.PositionFix(fix2.lat, fix2.lon, jnp.eye(3) * 9.0, est.nav.h + 3.0)
     model = {
@@ -180,8 +195,13 @@ def test_initial_errors_and_feedback_conventions():
     """init_estimate draws errors with the configured sigmas, measured exactly as the
     engine measures errors (NED offset estimate minus truth, rotation vector of
     C^ C^T); feedback of an error state removes it."""
-    p = params(init_pos_sigma_m=3.0, init_alt_sigma_m=2.0, init_vel_sigma_mps=0.2,
-               init_att_sigma_deg=0.1, init_heading_sigma_deg=1.0)
+    p = params(
+        init_pos_sigma_m=3.0,
+        init_alt_sigma_m=2.0,
+        init_vel_sigma_mps=0.2,
+        init_att_sigma_deg=0.1,
+        init_heading_sigma_deg=1.0,
+    )
     truth = moving_estimate(4).nav
     keys = jax.random.split(jax.random.PRNGKey(5), 4000)
     init = jax.jit(jax.vmap(filt.init_estimate, (None, 0, None)))
@@ -189,11 +209,14 @@ def test_initial_errors_and_feedback_conventions():
 
     @jax.jit
     def errors(nav):
-        return jnp.concatenate([
-            earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, nav.lat, nav.lon, nav.h),
-            nav.v_ned - truth.v_ned,
-            rotvec_log(mat3(nav.C_bn, truth.C_bn.T)),
-        ], axis=-1)
+        return jnp.concatenate(
+            [
+                earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, nav.lat, nav.lon, nav.h),
+                nav.v_ned - truth.v_ned,
+                rotvec_log(mat3(nav.C_bn, truth.C_bn.T)),
+            ],
+            axis=-1,
+        )
 
     err = np.asarray(errors(est.nav))
     # 4000 draws: the sample sigma is within 4 sigma of the 1/sqrt(2n) = 1.1 % sampling error.
@@ -211,6 +234,7 @@ def test_initial_errors_and_feedback_conventions():
 
 
 # --- the generic update ------------------------------------------------------------------
+
 
 def _reference_update(P, r, H, R):
     """Textbook Kalman update in NumPy: dx, P+ = (I - K H) P, NIS."""
@@ -239,7 +263,8 @@ def test_update_matches_numpy_reference_and_masks_rows(full_R):
     garbage_r = r.at[1].set(jnp.inf).at[4].set(jnp.nan)
     p = params(gate_probability=1.0)
     out, info = jax.jit(filt.error_update)(
-        est, filt.Linearized(garbage_r, garbage_H, R if full_R else jnp.diag(R), valid), True, p)
+        est, filt.Linearized(garbage_r, garbage_H, R if full_R else jnp.diag(R), valid), True, p
+    )
     dx, P_ref, nis = _reference_update(est.P, r[keep], H[keep], R[np.ix_(keep, keep)])
     np.testing.assert_allclose(out.P, P_ref, rtol=1e-9, atol=1e-9 * np.abs(P_ref).max())
     assert np.array_equal(np.asarray(out.P), np.asarray(out.P).T)
@@ -249,8 +274,11 @@ def test_update_matches_numpy_reference_and_masks_rows(full_R):
     assert bool(info.accepted)
     np.testing.assert_allclose(info.innovation[keep], -r[keep])
     assert np.all(np.asarray(info.innovation)[~keep] == 0)
-    np.testing.assert_allclose(np.asarray(info.S)[np.ix_(keep, keep)],
-                               np.asarray(H[keep] @ est.P @ H[keep].T + R[np.ix_(keep, keep)]), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(info.S)[np.ix_(keep, keep)],
+        np.asarray(H[keep] @ est.P @ H[keep].T + R[np.ix_(keep, keep)]),
+        rtol=1e-12,
+    )
 
 
 def test_gate_and_enabled_mask():
@@ -267,8 +295,12 @@ def test_gate_and_enabled_mask():
     inside = jnp.array([np.sqrt(limit), np.sqrt(limit)]) * 0.99  # NIS = 0.98 limit
     outside = inside / 0.99 * 1.01
     same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-    for r, on, accepted in ((inside, True, True), (outside, True, False), (inside, False, False),
-                            (jnp.array([jnp.nan, 0.0]), True, False)):
+    for r, on, accepted in (
+        (inside, True, True),
+        (outside, True, False),
+        (inside, False, False),
+        (jnp.array([jnp.nan, 0.0]), True, False),
+    ):
         out, info = update(est, r, on)
         assert bool(info.accepted) == accepted
         assert same(out, est) != accepted
@@ -286,8 +318,9 @@ def test_pseudorange_update_ignores_invisible_satellites():
     _, m = jax.jit(sensors.gps_measure)(sensors.init_gps(jax.random.PRNGKey(9), GPS), GPS, z, const, r_u, 600.0, 1.0)
     vis = np.asarray(m.visible)
     assert 5 <= vis.sum() < vis.size
-    garbage = m._replace(pseudorange=jnp.where(m.visible, m.pseudorange, 1e12),
-                         sat_pos=jnp.where(m.visible[:, None], m.sat_pos, jnp.nan))
+    garbage = m._replace(
+        pseudorange=jnp.where(m.visible, m.pseudorange, 1e12), sat_pos=jnp.where(m.visible[:, None], m.sat_pos, jnp.nan)
+    )
     update = jax.jit(filt.update_pseudoranges)
     out, info = update(est, garbage, p, True)
     alone = sensors.GpsMeasurement(m.pseudorange[vis], m.sat_pos[vis], m.visible[vis])
@@ -301,6 +334,7 @@ def test_pseudorange_update_ignores_invisible_satellites():
 
 
 # --- parameters --------------------------------------------------------------------------
+
 
 def test_filter_params_follow_the_sensor_models():
     """FilterParams in SI from FilterConfig and the sensor parameters."""
@@ -319,8 +353,9 @@ def test_filter_params_follow_the_sensor_models():
     np.testing.assert_allclose(p.noise.clock_drift_psd, 2 * gps.clock_drift_sigma**2 / gps.clock_drift_tau)
     np.testing.assert_allclose(p.baro_sigma, np.sqrt(0.5**2 + 5.0**2 + 1.0**2))
     np.testing.assert_allclose(p.pseudorange_sigma, np.hypot(gps.noise_sigma, gps.range_error_sigma))
-    over = filt.filter_params(filt.FilterConfig(baro_sigma_m=2.0, odometer_sigma_mps=0.3, vrw_psd_factor=4.0),
-                              imu, BARO, ODO, gps)
+    over = filt.filter_params(
+        filt.FilterConfig(baro_sigma_m=2.0, odometer_sigma_mps=0.3, vrw_psd_factor=4.0), imu, BARO, ODO, gps
+    )
     assert float(over.baro_sigma) == 2.0 and float(over.baro_scale_sigma) == 0.0
     assert float(over.odometer_sigma) == 0.3
     np.testing.assert_allclose(over.noise.vrw_psd, 4 * imu.vrw**2)

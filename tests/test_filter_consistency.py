@@ -20,12 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _closed_loop import Aids, Sensors, level_trajectory, nees, nees_pos_vel, run_tracks, turning_profile
 from scipy.stats import chi2
 
-from tanjax import sensors
 from tanjax import filter as filt
-
-from _closed_loop import Aids, Sensors, level_trajectory, nees, nees_pos_vel, run_tracks, turning_profile
+from tanjax import sensors
 
 N_TRACKS, T_S, DT_IMU, IMU_PER_EPOCH = 200, 250.0, 0.1, 10
 IMU = sensors.imu_grade("paper_low")
@@ -111,8 +110,13 @@ def test_odometer_aiding_reduces_the_horizontal_error_of_a_low_grade_ins():
     fp = FP
     sig = np.asarray(fp.init_sigma)
     g = 9.80
-    per_axis = np.sqrt((sig[9] * t**2 / 2) ** 2 + (g * sig[6] * t**2 / 2) ** 2 + (g * sig[12] * t**3 / 6) ** 2
-                       + (sig[3] * t) ** 2 + sig[0] ** 2)
+    per_axis = np.sqrt(
+        (sig[9] * t**2 / 2) ** 2
+        + (g * sig[6] * t**2 / 2) ** 2
+        + (g * sig[12] * t**3 / 6) ** 2
+        + (sig[3] * t) ** 2
+        + sig[0] ** 2
+    )
     expected_free = np.sqrt(2) * per_axis * (1 - (t * np.sqrt(g / 6.37e6)) ** 2 / 12)
 
     def radial_rms(aids):

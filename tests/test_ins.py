@@ -3,13 +3,13 @@ reference of the mechanization equations in the `tanjax.ins` docstring."""
 
 import functools
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jax
-import jax.numpy as jnp
-
-from tanjax import earth, ins, rotations as rot
+from tanjax import earth, ins
+from tanjax import rotations as rot
 from tanjax.ins import NavState
 
 DT = 0.01  # 100 Hz
@@ -36,11 +36,14 @@ def _stationary_hour(lat, h, euler, accel_bias=(0.0, 0.0, 0.0), gyro_bias=(0.0, 
     nav0 = NavState(jnp.asarray(lat), jnp.asarray(lon0), jnp.asarray(h), jnp.zeros(3), jnp.asarray(c_bn))
     out = strapdown(nav0, imu, DT, decimation=DECIMATION, hold_vertical=hold_vertical)
     r_m, r_n = (float(r) for r in earth.radii(lat))
-    err_ned = np.stack([
-        (np.asarray(out.lat) - lat) * (r_m + h),
-        (np.asarray(out.lon) - lon0) * (r_n + h) * np.cos(lat),
-        h - np.asarray(out.h),
-    ], axis=-1)
+    err_ned = np.stack(
+        [
+            (np.asarray(out.lat) - lat) * (r_m + h),
+            (np.asarray(out.lon) - lon0) * (r_n + h) * np.cos(lat),
+            h - np.asarray(out.h),
+        ],
+        axis=-1,
+    )
     att = np.linalg.norm(np.asarray(rot.rotvec_log(jnp.asarray(c_bn.T) @ out.C_bn)), axis=-1)
     t = np.arange(out.lat.shape[0]) * DT * DECIMATION
     return t, err_ned, att
@@ -124,6 +127,7 @@ def test_position_error_from_level_gyro_bias(lat_deg, gyro_axis, rel_tol):
 
 # ---------------------------------------------------------------- independent NumPy reference
 
+
 def _rodrigues(phi):
     """exp([phi x]) for [..., 3] in NumPy (np.sinc keeps phi = 0 finite)."""
     t = np.linalg.norm(phi, axis=-1)[..., None, None]
@@ -192,8 +196,10 @@ def test_random_motion_matches_numpy_reference():
     # 1e-16 per step: measured 1.3e-15 (position), 1e-15 (velocity), 4e-15 (C).
     r_m, r_n = (float(x) for x in earth.radii(lat))
     disp = np.stack([(r_lat - lat) * r_m, (r_lon - lon) * r_n * np.cos(lat), r_h - h], axis=-1)
-    got = np.stack([(np.asarray(out.lat) - lat) * r_m, (np.asarray(out.lon) - lon) * r_n * np.cos(lat),
-                    np.asarray(out.h) - h], axis=-1)
+    got = np.stack(
+        [(np.asarray(out.lat) - lat) * r_m, (np.asarray(out.lon) - lon) * r_n * np.cos(lat), np.asarray(out.h) - h],
+        axis=-1,
+    )
     rel_pos = np.max(np.abs(got - disp)) / np.max(np.abs(disp))
     rel_vel = np.max(np.abs(np.asarray(out.v_ned) - r_v)) / np.max(np.abs(r_v))
     rel_att = np.max(np.abs(np.asarray(out.C_bn) - r_c))
@@ -207,8 +213,13 @@ def test_inverse_functions_recover_the_imu_sample():
     # carries ~1e-16 absolute, i.e. 1e-14 rad/s after / dt; f to ~1e-13 m/s^2.
     rng = np.random.default_rng(5)
     for _ in range(5):
-        nav = NavState(jnp.asarray(rng.uniform(-1.2, 1.2)), jnp.asarray(0.4), jnp.asarray(rng.uniform(0, 2000)),
-                       jnp.asarray(rng.normal(0, 15, 3)), rot.rotvec_exp(jnp.asarray(rng.normal(0, 1, 3))))
+        nav = NavState(
+            jnp.asarray(rng.uniform(-1.2, 1.2)),
+            jnp.asarray(0.4),
+            jnp.asarray(rng.uniform(0, 2000)),
+            jnp.asarray(rng.normal(0, 15, 3)),
+            rot.rotvec_exp(jnp.asarray(rng.normal(0, 1, 3))),
+        )
         f_b, w_ib = jnp.asarray(rng.normal(0, 3, 3) + [0, 0, -9.8]), jnp.asarray(rng.normal(0, 0.5, 3))
         nxt = ins.step(nav, f_b, w_ib, DT)
         rates = ins.nav_rates(nav.lat, nav.h, nav.v_ned)
@@ -279,8 +290,10 @@ def _random_tracks(n_tracks, n_steps, seed):
     rng = np.random.default_rng(seed)
     imu = np.stack([_random_motion(rng, n_steps) for _ in range(n_tracks)])
     nav = NavState(
-        jnp.asarray(rng.uniform(-1.0, 1.0, n_tracks)), jnp.asarray(rng.uniform(-3.0, 3.0, n_tracks)),
-        jnp.asarray(rng.uniform(0.0, 3000.0, n_tracks)), jnp.asarray(rng.normal(0.0, 10.0, (n_tracks, 3))),
+        jnp.asarray(rng.uniform(-1.0, 1.0, n_tracks)),
+        jnp.asarray(rng.uniform(-3.0, 3.0, n_tracks)),
+        jnp.asarray(rng.uniform(0.0, 3000.0, n_tracks)),
+        jnp.asarray(rng.normal(0.0, 10.0, (n_tracks, 3))),
         rot.rotvec_exp(jnp.asarray(rng.normal(0.0, 1.0, (n_tracks, 3)))),
     )
     return nav, jnp.asarray(imu)
@@ -334,15 +347,27 @@ def test_coning_correction_removes_the_coning_drift():
     g_n = np.asarray(earth.gravity_ned(lat, h))
 
     def c_true(t):
-        q = np.stack([np.full_like(t, np.cos(beta / 2)), np.zeros_like(t),
-                      np.sin(beta / 2) * np.cos(w_c * t), np.sin(beta / 2) * np.sin(w_c * t)], axis=-1)
+        q = np.stack(
+            [
+                np.full_like(t, np.cos(beta / 2)),
+                np.zeros_like(t),
+                np.sin(beta / 2) * np.cos(w_c * t),
+                np.sin(beta / 2) * np.sin(w_c * t),
+            ],
+            axis=-1,
+        )
         return _rodrigues(-w_ie * t[..., None]) @ np.asarray(rot.dcm_from_quat(jnp.asarray(q)))
 
     t = np.arange(n_steps + 1) * DT
     sb = np.sin(beta)
-    dtheta = np.stack([np.full(n_steps, -2.0 * w_c * np.sin(beta / 2) ** 2 * DT),
-                       sb * (np.cos(w_c * t[1:]) - np.cos(w_c * t[:-1])),
-                       sb * (np.sin(w_c * t[1:]) - np.sin(w_c * t[:-1]))], axis=-1)
+    dtheta = np.stack(
+        [
+            np.full(n_steps, -2.0 * w_c * np.sin(beta / 2) ** 2 * DT),
+            sb * (np.cos(w_c * t[1:]) - np.cos(w_c * t[:-1])),
+            sb * (np.sin(w_c * t[1:]) - np.sin(w_c * t[:-1])),
+        ],
+        axis=-1,
+    )
     # Velocity increments by 8-point Gauss-Legendre per step: exact to (W dt)^16.
     x_gl, w_gl = np.polynomial.legendre.leggauss(8)
     t_gl = t[:-1, None] + 0.5 * DT * (x_gl + 1.0)

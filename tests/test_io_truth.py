@@ -16,15 +16,18 @@ def truth():
     north, east = np.meshgrid(np.arange(301) * 100.0, np.arange(301) * 100.0, indexing="ij")
     m = terrain.metric_map(200.0 + 0.05 * north - 0.02 * east, math.radians(36.5), math.radians(-84.2), 100.0, 100.0)
     cfg = scenario.ScenarioConfig(
-        waypoints=((1000.0, 1000.0), (1000.0, 6000.0), (20000.0, 6000.0)), waypoint_frame="north_east_m",
-        duration_s=400.0, tercom_margin_m=100.0, loop=False,
+        waypoints=((1000.0, 1000.0), (1000.0, 6000.0), (20000.0, 6000.0)),
+        waypoint_frame="north_east_m",
+        duration_s=400.0,
+        tercom_margin_m=100.0,
+        loop=False,
     )
     return scenario.build_truth(cfg, m)
 
 
 def test_truth_file_round_trip_is_exact(truth, tmp_path):
     path = tmp_path / "truth.h5"
-    text = '[scenario]\nspeed_mps = 30.0\n'
+    text = "[scenario]\nspeed_mps = 30.0\n"
     io.write_truth(path, truth, text)
     back = io.read_truth(path)
     for name in truth._fields:
@@ -94,7 +97,9 @@ def test_bad_truth_files_name_the_file_and_dataset(truth, tmp_path):
         return path
 
     wrong = variant("wrong.h5", lambda f: f.attrs.__setitem__("format", "tanjax.results"))
-    with pytest.raises(io.FileFormatError, match=r"wrong\.h5: attrs\['format'\] = 'tanjax.results', expected 'tanjax.truth'"):
+    with pytest.raises(
+        io.FileFormatError, match=r"wrong\.h5: attrs\['format'\] = 'tanjax.results', expected 'tanjax.truth'"
+    ):
         io.read_truth(wrong)
     missing = variant("missing.h5", lambda f: f.__delitem__("imu/f_b_mps2"))
     with pytest.raises(io.FileFormatError, match=r"missing\.h5: dataset 'imu/f_b_mps2' missing"):
@@ -105,7 +110,9 @@ def test_bad_truth_files_name_the_file_and_dataset(truth, tmp_path):
         del f["imu/w_ib_radps"]
         f["imu/w_ib_radps"] = w[:-1]
 
-    with pytest.raises(io.FileFormatError, match=r"dataset 'imu/w_ib_radps' has shape \(39999, 3\), expected \(40000, 3\)"):
+    with pytest.raises(
+        io.FileFormatError, match=r"dataset 'imu/w_ib_radps' has shape \(39999, 3\), expected \(40000, 3\)"
+    ):
         io.read_truth(variant("short.h5", short_imu))
 
     def jitter(f):

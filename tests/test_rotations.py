@@ -2,11 +2,10 @@
 
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
-
-import jax.numpy as jnp
 
 from tanjax import rotations as rot
 
@@ -34,8 +33,11 @@ def _skew_np(v):
 
 def _random_euler(n):
     # Pitch kept 0.01 rad away from +-pi/2, where roll and yaw are not separable.
-    return (RNG.uniform(-np.pi, np.pi, n), RNG.uniform(-np.pi / 2 + 0.01, np.pi / 2 - 0.01, n),
-            RNG.uniform(-np.pi, np.pi, n))
+    return (
+        RNG.uniform(-np.pi, np.pi, n),
+        RNG.uniform(-np.pi / 2 + 0.01, np.pi / 2 - 0.01, n),
+        RNG.uniform(-np.pi, np.pi, n),
+    )
 
 
 def _random_rotvec(n, angle, rng=RNG):
@@ -47,7 +49,9 @@ def test_mat3_matvec3_dot3_match_matmul():
     a, b, v, u = (RNG.standard_normal(s) for s in [(5, 3, 3), (5, 3, 3), (5, 3), (5, 3)])
     # Same products in a different summation order: a few ulp of values ~3.
     np.testing.assert_allclose(np.asarray(rot.mat3(jnp.asarray(a), jnp.asarray(b))), a @ b, atol=1e-14)
-    np.testing.assert_allclose(np.asarray(rot.matvec3(jnp.asarray(a), jnp.asarray(v))), np.einsum("nij,nj->ni", a, v), atol=1e-14)
+    np.testing.assert_allclose(
+        np.asarray(rot.matvec3(jnp.asarray(a), jnp.asarray(v))), np.einsum("nij,nj->ni", a, v), atol=1e-14
+    )
     np.testing.assert_allclose(np.asarray(rot.dot3(jnp.asarray(u), jnp.asarray(v))), np.sum(u * v, axis=1), atol=1e-14)
 
 
@@ -84,8 +88,7 @@ def _sinc_reference(t):
     eps 1e-19): closed forms, the second without the cancellation of 1 - cos t."""
     t = np.asarray(t, dtype=np.longdouble)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (np.where(t > 0, np.sin(t) / t, 1.0),
-                np.where(t > 0, 2.0 * (np.sin(0.5 * t) / t) ** 2, 0.5))
+        return (np.where(t > 0, np.sin(t) / t, 1.0), np.where(t > 0, 2.0 * (np.sin(0.5 * t) / t) ** 2, 0.5))
 
 
 def test_sinc_series_is_exact_to_rounding_up_to_one_radian():
@@ -145,8 +148,13 @@ def test_rotvec_exp_small_matches_expm_up_to_one_radian():
 
 def test_rotvec_log_exp_round_trip():
     # Tiny angles (series branch), the 1e-4 switch, up to pi - 1e-6.
-    angles = np.concatenate([[0.0, 1e-15, 1e-12, 1e-9, 1e-6, 0.99e-4, 1.01e-4],
-                             np.geomspace(1e-3, np.pi - 1e-3, 40), np.pi - np.array([1e-4, 1e-5, 1e-6])])
+    angles = np.concatenate(
+        [
+            [0.0, 1e-15, 1e-12, 1e-9, 1e-6, 0.99e-4, 1.01e-4],
+            np.geomspace(1e-3, np.pi - 1e-3, 40),
+            np.pi - np.array([1e-4, 1e-5, 1e-6]),
+        ]
+    )
     phi = _random_rotvec(angles.size, angles)
     back = np.asarray(rot.rotvec_log(rot.rotvec_exp(jnp.asarray(phi))))
     err = np.linalg.norm(back - phi, axis=1)
@@ -161,8 +169,7 @@ def test_rotvec_log_exp_round_trip():
 def test_quaternion_dcm_round_trip_all_shepperd_branches():
     # Random rotations plus ones near pi about each axis, which select each of Shepperd's
     # four branches (largest of trace, C_xx, C_yy, C_zz).
-    phi = np.concatenate([_random_rotvec(200, RNG.uniform(0, np.pi, 200)),
-                          np.diag([3.1, 3.1, 3.1]), np.zeros((1, 3))])
+    phi = np.concatenate([_random_rotvec(200, RNG.uniform(0, np.pi, 200)), np.diag([3.1, 3.1, 3.1]), np.zeros((1, 3))])
     c = rot.rotvec_exp(jnp.asarray(phi))
     q = rot.quat_from_dcm(c)
     qn = np.asarray(q)

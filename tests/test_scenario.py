@@ -5,6 +5,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 import tanjax
 from tanjax import earth, scenario, terrain
 from tanjax.rotations import mat3, rotvec_log
@@ -160,8 +161,12 @@ def test_start_from_rest_and_stop_on_the_last_waypoint():
     max_accel to a stop within waypoint_radius_m of the last waypoint and stays there;
     the strapdown round trip still holds through the stop (tolerances as above)."""
     m = _flat_map()
-    cfg = _flat_route(((2000.0, 2000.0), (2000.0, 6000.0), (5000.0, 6000.0)),
-                      start_from_rest=True, max_accel_mps2=1.5, tercom_margin_m=500.0)
+    cfg = _flat_route(
+        ((2000.0, 2000.0), (2000.0, 6000.0), (5000.0, 6000.0)),
+        start_from_rest=True,
+        max_accel_mps2=1.5,
+        tercom_margin_m=500.0,
+    )
     truth = scenario.build_truth(cfg, m)
     speed = np.linalg.norm(np.asarray(truth.v_ned), axis=-1)
     t = np.asarray(truth.time_s)
@@ -170,19 +175,23 @@ def test_start_from_rest_and_stop_on_the_last_waypoint():
     assert np.all(np.abs(np.diff(speed)) <= 1.5 * truth.dt * (1 + 1e-9))
     lat, lon = scenario.waypoints_geodetic(cfg, m)
     stopped = (speed == 0.0) & (t > 0.0)
-    assert stopped[-1] and np.all(stopped[np.argmax(stopped):])
+    assert stopped[-1] and np.all(stopped[np.argmax(stopped) :])
     dist = _horizontal_m(np.asarray(truth.lat), np.asarray(truth.lon), lat[-1], lon[-1])
     assert dist[stopped].max() < cfg.waypoint_radius_m
     nav = tanjax.strapdown(scenario.initial_nav(truth), scenario.imu_record(truth), truth.dt)
-    assert _horizontal_m(np.asarray(nav.lat), np.asarray(nav.lon), np.asarray(truth.lat), np.asarray(truth.lon)).max() < 1e-5
+    assert (
+        _horizontal_m(np.asarray(nav.lat), np.asarray(nav.lon), np.asarray(truth.lat), np.asarray(truth.lon)).max()
+        < 1e-5
+    )
 
 
 def test_north_east_waypoints_are_metres_from_their_origin():
     """north_east_m waypoints are tied to the origin with its radii of curvature (the
     metric_map tie): an independent NumPy conversion agrees to 1e-12 rad."""
     m = _flat_map()
-    cfg = ScenarioConfig(waypoints=((1000.0, 2000.0), (-500.0, 800.0)), waypoint_frame="north_east_m",
-                         waypoint_origin_deg=(45.1, 10.1))
+    cfg = ScenarioConfig(
+        waypoints=((1000.0, 2000.0), (-500.0, 800.0)), waypoint_frame="north_east_m", waypoint_origin_deg=(45.1, 10.1)
+    )
     lat, lon = scenario.waypoints_geodetic(cfg, m)
     lat0, lon0 = math.radians(45.1), math.radians(10.1)
     a, e2 = 6378137.0, 6.69437999014e-3
@@ -204,7 +213,10 @@ def test_pitch_limit_rejects_the_route_naming_time_and_place(paper_run, jacksbor
     worst = scenario.scenario_summary(truth, jacksboro, cfg.sensor_height_m)
     assert 20.0 < abs(worst.max_pitch_deg) < 30.0  # the default loop keeps the paper's 30 deg
     limited = ScenarioConfig(speed_mps=SPEED, duration_s=750.0, max_pitch_deg=20.0)
-    with pytest.raises(ScenarioError, match=r"max_pitch_deg = 20: the pitch reaches -?2\d\.\d\d deg at t = [\d.]+ s, \(36\.\d+, -84\.\d+\) deg"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"max_pitch_deg = 20: the pitch reaches -?2\d\.\d\d deg at t = [\d.]+ s, \(36\.\d+, -84\.\d+\) deg",
+    ):
         scenario.build_truth(limited, jacksboro)
     scenario.build_truth(ScenarioConfig(speed_mps=SPEED, duration_s=750.0, max_pitch_deg=30.0), jacksboro)
 
@@ -246,7 +258,9 @@ def test_waypoints_inside_the_turning_circle_are_an_error():
     m = _flat_map()
     route = lambda side: ((5000.0, 5000.0), (5000.0, 15000.0), (5000.0 - side, 15000.0))
     bad = _flat_route(route(600.0))
-    with pytest.raises(ScenarioError, match=r"waypoints\[2\] = \[4400, 15000\]: too close after the turn at waypoints\[1\].*344 m"):
+    with pytest.raises(
+        ScenarioError, match=r"waypoints\[2\] = \[4400, 15000\]: too close after the turn at waypoints\[1\].*344 m"
+    ):
         scenario.build_truth(bad, m)
     ok = _flat_route(route(800.0))
     scenario.build_truth(ok, m)
@@ -261,9 +275,14 @@ def test_a_waypoint_the_vehicle_only_circles_is_an_error():
     m = _flat_map()
     cfg = ScenarioConfig(
         waypoints=((14099.0, 14492.0), (15207.0, 15130.0), (15743.0, 15145.0), (14492.0, 14791.0)),
-        waypoint_frame="north_east_m", duration_s=300.0, tercom_margin_m=0.0,
+        waypoint_frame="north_east_m",
+        duration_s=300.0,
+        tercom_margin_m=0.0,
     )
-    with pytest.raises(ScenarioError, match=r"waypoints\[0\] = \[14099, 14492\]: unreachable, the vehicle circles around it from t = 2\d\d\.\d\d s"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"waypoints\[0\] = \[14099, 14492\]: unreachable, the vehicle circles around it from t = 2\d\d\.\d\d s",
+    ):
         scenario.build_truth(cfg, m)
 
 

@@ -38,8 +38,9 @@ def _rx(a):
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
-def _walker_ecef(t, a=26_560e3, inc=np.radians(55.0), planes=6, per_plane=4, phasing=1):
+def _walker_ecef(t, a=26_560e3, inc=None, planes=6, per_plane=4, phasing=1):
     """Independent reference: r_ecef = Rz(-w_e t) Rz(Omega) Rx(i) a [cos u, sin u, 0]."""
+    inc = np.radians(55.0) if inc is None else inc
     n = np.sqrt(GM / a**3)
     out = []
     for k in range(planes):
@@ -112,8 +113,8 @@ def test_pseudorange_is_the_light_time_range_in_the_reception_frame():
     z = jnp.zeros(gps_noise_dim(const.n_satellites))
     _, meas = jax.jit(gps_measure)(init_gps(jax.random.key(0), p), p, z, const, jnp.asarray(r_u), t, 1.0)
     for s in range(const.n_satellites):
-        sat = lambda tau: _rz(-OMEGA_E * tau) @ _walker_ecef(t - tau)[s]
-        tau = optimize.brentq(lambda tau: C_LIGHT * tau - np.linalg.norm(sat(tau) - r_u), 0.0, 0.2, xtol=1e-16)
+        sat = lambda tau, s=s: _rz(-OMEGA_E * tau) @ _walker_ecef(t - tau)[s]
+        tau = optimize.brentq(lambda tau, sat=sat: C_LIGHT * tau - np.linalg.norm(sat(tau) - r_u), 0.0, 0.2, xtol=1e-16)
         np.testing.assert_allclose(meas.pseudorange[s], C_LIGHT * tau, rtol=0, atol=1e-6)
         np.testing.assert_allclose(meas.sat_pos[s], sat(tau), rtol=0, atol=1e-6)
 
@@ -122,20 +123,28 @@ def test_clock_transition_matches_matrix_exponential_and_quadrature():
     # Phi = expm(F dt) with F = [[0, 1], [0, -1/tau]]; Q = int_0^dt Phi(s) diag(q_b, q_d)
     # Phi(s)^T ds with q_d = 2 sigma_d^2 / tau, by adaptive quadrature (rel. 1e-12),
     # covering the series branch (dt / tau < 0.1), its edge and the closed form.
-    for dt, tau, sigma_d, q_b in ((0.1, 1000.0, 4.2, 0.009), (1.0, 1000.0, 4.2, 0.0), (100.0, 50.0, 1.0, 0.5),
-                                  (1e-3, 1e4, 3.0, 0.0), (0.5, 10.0, 2.0, 0.0), (10.0, 100.0, 2.0, 0.0),
-                                  (5.0, 2.0, 0.3, 0.01)):
+    for dt, tau, sigma_d, q_b in (
+        (0.1, 1000.0, 4.2, 0.009),
+        (1.0, 1000.0, 4.2, 0.0),
+        (100.0, 50.0, 1.0, 0.5),
+        (1e-3, 1e4, 3.0, 0.0),
+        (0.5, 10.0, 2.0, 0.0),
+        (10.0, 100.0, 2.0, 0.0),
+        (5.0, 2.0, 0.3, 0.01),
+    ):
         p = GpsConfig(clock_drift_sigma_m_per_s=sigma_d, clock_drift_tau_s=tau, clock_phase_psd_m2_per_s=q_b).params()
         phi, q = (np.asarray(m) for m in clock_transition(p, dt))
         np.testing.assert_allclose(phi, linalg.expm(np.array([[0.0, 1.0], [0.0, -1.0 / tau]]) * dt), rtol=1e-12)
         q_d = 2 * sigma_d**2 / tau
 
-        def integrand(s, i, j):
+        def integrand(s, i, j, tau=tau, q_b=q_b, q_d=q_d):
             ps = np.array([[1.0, -tau * np.expm1(-s / tau)], [0.0, np.exp(-s / tau)]])
             return (ps @ np.diag([q_b, q_d]) @ ps.T)[i, j]
 
-        ref = [[integrate.quad(integrand, 0, dt, args=(i, j), epsabs=0, epsrel=1e-13)[0] for j in range(2)]
-               for i in range(2)]
+        ref = [
+            [integrate.quad(integrand, 0, dt, args=(i, j), epsabs=0, epsrel=1e-13)[0] for j in range(2)]
+            for i in range(2)
+        ]
         np.testing.assert_allclose(q, ref, rtol=1e-10)
 
 

@@ -122,7 +122,10 @@ def test_terms_follow_the_parameters():
     assert grade("tactical") == grade("navigation") == ("white", "gauss_markov", "matrices")
     assert grade("consumer_mems") == ("white", "gauss_markov", "matrices", "g_sensitivity")
     assert imu_terms(_quiet(gyro_rrw_deg_per_h_per_sqrt_h=1.0, accel_quantum_mm_per_s=1.0)) == (
-        "white", "random_walk", "quantization")
+        "white",
+        "random_walk",
+        "quantization",
+    )
     assert imu_terms(_quiet(gyro_misalignment_mrad=0.1)) == ("white", "matrices")
     assert [imu_noise_dim(t) for t in (("white",), grade("tactical"), IMU_TERMS)] == [6, 12, 18]
 

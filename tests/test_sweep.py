@@ -9,10 +9,9 @@ the last padded), which reuses the same compile.
 """
 
 import os
+import re
 import shutil
 from pathlib import Path
-
-import re
 
 import h5py
 import jax
@@ -109,7 +108,10 @@ def singles(base_dir):
 
 def test_grid_expansion_order_nested_keys_and_set(base_dir, tmp_path):
     write(tmp_path, "base.toml", BASE)
-    path = write(tmp_path, "g.toml", """
+    path = write(
+        tmp_path,
+        "g.toml",
+        """
         base = "base.toml"
         [axes]
         "imu.grade" = ["paper_low", "paper_high", "tactical"]
@@ -118,7 +120,8 @@ def test_grid_expansion_order_nested_keys_and_set(base_dir, tmp_path):
         [set]
         "output.divergence_m" = 250.0
         filter.rate_hz = 2.0
-    """)
+    """,
+    )
     points = sweep.expand(sweep.load_sweep(path))
     assert [p.id for p in points] == [f"p{i:03d}" for i in range(6)]
     grades = [p.values["imu.grade"] for p in points]
@@ -130,10 +133,15 @@ def test_grid_expansion_order_nested_keys_and_set(base_dir, tmp_path):
         assert c.output.divergence_m == 250.0 and c.filter.rate_hz == 2.0
         assert isinstance(c.terrain.sigma_t_m, float)  # validated like a config: int -> float
         # the same config (and stored text) as a single run with the equivalent --set
-        single = load_config(tmp_path / "base.toml", [
-            "output.divergence_m=250.0", "filter.rate_hz=2.0",
-            f'imu.grade="{c.imu.grade}"', f"terrain.sigma_t_m={p.values['terrain.sigma_t_m']}",
-        ])
+        single = load_config(
+            tmp_path / "base.toml",
+            [
+                "output.divergence_m=250.0",
+                "filter.rate_hz=2.0",
+                f'imu.grade="{c.imu.grade}"',
+                f"terrain.sigma_t_m={p.values['terrain.sigma_t_m']}",
+            ],
+        )
         assert c.text == single.text and c.imu == single.imu and c.terrain == single.terrain
         assert Path(c.base_dir) == tmp_path  # relative paths in the base resolve from the base
     # extra overrides (as --set) reach every point; an axis cannot be overridden
@@ -145,37 +153,51 @@ def test_grid_expansion_order_nested_keys_and_set(base_dir, tmp_path):
 
 def test_zip_expansion_pairs_the_values(tmp_path):
     write(tmp_path, "base.toml", BASE)
-    path = write(tmp_path, "z.toml", """
+    path = write(
+        tmp_path,
+        "z.toml",
+        """
         base = "base.toml"
         mode = "zip"
         [axes]
         "imu.grade" = ["paper_low", "paper_high", "tactical"]
         "terrain.sigma_t_m" = [10.0, 20.0, 40.0]
         "terrain.seed" = [1, 2, 3]
-    """)
+    """,
+    )
     points = sweep.expand(sweep.load_sweep(path))
     assert [(p.config.imu.grade, p.config.terrain.sigma_t_m, p.config.terrain.seed) for p in points] == [
-        ("paper_low", 10.0, 1), ("paper_high", 20.0, 2), ("tactical", 40.0, 3)]
+        ("paper_low", 10.0, 1),
+        ("paper_high", 20.0, 2),
+        ("tactical", 40.0, 3),
+    ]
 
 
-@pytest.mark.parametrize("body, needle", [
-    ('mode = "zip"\n[axes]\n"imu.grade" = ["paper_low", "tactical"]\n"terrain.seed" = [1, 2, 3]',
-     "mode = 'zip': the axes have different lengths (imu.grade: 2, terrain.seed: 3)"),
-    ('[axes]\n"imu.gradee" = ["paper_low"]', "axes.imu.gradee: unknown key"),
-    ('[axes]\n"engine.rate" = [1]', "axes.engine.rate: unknown section 'engine'"),
-    ('[axes.imu]\ngrade = ["paper_low", "bogus"]', "point p001: imu.grade = 'bogus': expected one of"),
-    ('[axes]\n"terrain.sigma_t_m" = [10.0, -5.0]', "point p001: terrain.sigma_t_m = -5.0: must be >= 0.0"),
-    ('[axes]\n"terrain.seed" = [1, "two"]', "point p001: terrain.seed = 'two': expected an integer"),
-    ('[axes]\n"terrain.seed" = 3', "axes.terrain.seed = 3: expected a non-empty list"),
-    ('[axes]\n"terrain.seed" = [1, 1]', "axes.terrain.seed = [1, 1]: repeats the value 1"),
-    ('mode = "cross"\n[axes]\n"terrain.seed" = [1]', "mode = 'cross': expected one of 'grid', 'zip'"),
-    ('[axes]\n"terrain.seed" = [1]\n[set]\n"terrain.seed" = 2', "set.terrain.seed: also an axis"),
-    ('[axes]\n"terrain.seed" = [1]\n[axes.terrain]\nhurst = [0.5]\n[set]\n"terrain.hurst" = 0.6',
-     "set.terrain.hurst: also an axis"),
-    ('[axes]\n"imu.grade" = ["tactical"]\n[axes.imu]\ngrade = ["paper_low"]', "axes.imu.grade: given twice"),
-    ('[axis]\n"terrain.seed" = [1]', "axis: unknown key (known: base, mode, axes, set)"),
-    ('[axes]', "[axes]: empty"),
-])
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        (
+            'mode = "zip"\n[axes]\n"imu.grade" = ["paper_low", "tactical"]\n"terrain.seed" = [1, 2, 3]',
+            "mode = 'zip': the axes have different lengths (imu.grade: 2, terrain.seed: 3)",
+        ),
+        ('[axes]\n"imu.gradee" = ["paper_low"]', "axes.imu.gradee: unknown key"),
+        ('[axes]\n"engine.rate" = [1]', "axes.engine.rate: unknown section 'engine'"),
+        ('[axes.imu]\ngrade = ["paper_low", "bogus"]', "point p001: imu.grade = 'bogus': expected one of"),
+        ('[axes]\n"terrain.sigma_t_m" = [10.0, -5.0]', "point p001: terrain.sigma_t_m = -5.0: must be >= 0.0"),
+        ('[axes]\n"terrain.seed" = [1, "two"]', "point p001: terrain.seed = 'two': expected an integer"),
+        ('[axes]\n"terrain.seed" = 3', "axes.terrain.seed = 3: expected a non-empty list"),
+        ('[axes]\n"terrain.seed" = [1, 1]', "axes.terrain.seed = [1, 1]: repeats the value 1"),
+        ('mode = "cross"\n[axes]\n"terrain.seed" = [1]', "mode = 'cross': expected one of 'grid', 'zip'"),
+        ('[axes]\n"terrain.seed" = [1]\n[set]\n"terrain.seed" = 2', "set.terrain.seed: also an axis"),
+        (
+            '[axes]\n"terrain.seed" = [1]\n[axes.terrain]\nhurst = [0.5]\n[set]\n"terrain.hurst" = 0.6',
+            "set.terrain.hurst: also an axis",
+        ),
+        ('[axes]\n"imu.grade" = ["tactical"]\n[axes.imu]\ngrade = ["paper_low"]', "axes.imu.grade: given twice"),
+        ('[axis]\n"terrain.seed" = [1]', "axis: unknown key (known: base, mode, axes, set)"),
+        ("[axes]", "[axes]: empty"),
+    ],
+)
 def test_bad_sweep_is_one_clear_line_and_writes_nothing(tmp_path, body, needle):
     write(tmp_path, "base.toml", BASE)
     path = write(tmp_path, "bad.toml", 'base = "base.toml"\n' + body)
@@ -223,7 +245,9 @@ def test_sweep_points_equal_single_runs(swept, singles):
         assert (row["n_tracks"], row["n_converged"]) == (s.n_tracks, s.n_converged)
         np.testing.assert_allclose(
             [row["mean_north_m"], row["mean_east_m"], row["mean_down_m"], row["cep50_m"], row["cep90_m"]],
-            [*s.mean_abs_error_ned_m, s.cep50_m, s.cep90_m], rtol=1e-9)
+            [*s.mean_abs_error_ned_m, s.cep50_m, s.cep90_m],
+            rtol=1e-9,
+        )
         w = (single.time_s >= s.window_s[0]) & (single.time_s <= s.window_s[1])
         e = single.output.pos_err[single.stats.converged][:, w]
         np.testing.assert_allclose(row["mean_horizontal_m"], np.hypot(e[..., 0], e[..., 1]).mean(), rtol=1e-9)
@@ -232,7 +256,11 @@ def test_sweep_points_equal_single_runs(swept, singles):
         np.testing.assert_allclose(row["rms_horizontal_m"], np.hypot(*res.summary.rms_error_ned_m[:2]), rtol=1e-12)
         np.testing.assert_allclose(res.summary.rms_error_ned_m, s.rms_error_ned_m, rtol=1e-9)
         r = terrain.roughness(terrain.load_terrain(single.config.terrain))
-        assert (row["sigma_t_m"], row["sigma_z_m"], row["sigma_z_area_m"]) == (r.sigma_t_m, r.sigma_z_m, r.sigma_z_area_m)
+        assert (row["sigma_t_m"], row["sigma_z_m"], row["sigma_z_area_m"]) == (
+            r.sigma_t_m,
+            r.sigma_z_m,
+            r.sigma_z_area_m,
+        )
     assert accepted > 0  # TERCOM fixes happen, so each point's (stacked) map is used
     # the rougher map measures rougher, and IMU grade does not change the terrain
     assert rows[1]["sigma_t_m"] > rows[0]["sigma_t_m"] and rows[2]["sigma_z_m"] == rows[0]["sigma_z_m"]
@@ -276,7 +304,9 @@ def test_interrupted_sweep_resumes_without_touching_finished_points(base_dir, sw
     # one compile served the sweep, the interrupted run and its resumption
     schedule = engine.make_schedule(*_first_point_inputs(base_dir))
     tercom_params = load_config(base_dir / "base.toml").tercom.params()
-    assert engine.programs(schedule, tercom_params, points=True).block._cache_size() == len(jax.devices())  # one per device
+    assert engine.programs(schedule, tercom_params, points=True).block._cache_size() == len(
+        jax.devices()
+    )  # one per device
 
 
 def _first_point_inputs(base_dir):
@@ -325,7 +355,9 @@ def test_report_prints_the_index_and_draws_the_figures(swept, tmp_path, capsys):
         np.testing.assert_array_equal(line.get_ydata(), expect)
         np.testing.assert_array_equal(line.get_xdata(), [0, 1])  # categorical positions
     assert [t.get_text() for t in horiz.get_xticklabels()] == ["paper_low", "paper_high"]
-    np.testing.assert_array_equal(rate.get_lines()[0].get_ydata(), [rows[0]["convergence_rate"], rows[2]["convergence_rate"]])
+    np.testing.assert_array_equal(
+        rate.get_lines()[0].get_ydata(), [rows[0]["convergence_rate"], rows[2]["convergence_rate"]]
+    )
     # against measured roughness: x = each point's sigma_T, sigma_Z, sigma_Z area, lines per grade
     rough = drawn["terrain_sigma_t_m_roughness"].axes
     assert len(rough) == 6
@@ -338,8 +370,9 @@ def test_report_prints_the_index_and_draws_the_figures(swept, tmp_path, capsys):
 def test_notebook_runs_on_a_sweep_directory(swept, monkeypatch):
     nb = nbformat.read(ROOT / "notebooks" / "sweeps.ipynb", as_version=4)
     monkeypatch.setenv("TANJAX_SWEEP_DIR", str(swept))  # the kernel inherits the environment
-    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
-                            resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    nbclient.NotebookClient(
+        nb, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}
+    ).execute()
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     markdown = [o["data"]["text/markdown"] for o in outputs if "text/markdown" in o.get("data", {})]

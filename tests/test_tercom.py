@@ -137,8 +137,12 @@ def _numpy_surface(H, row, col, h_meas, w):
             r0 = np.clip(np.floor(r), 0, rows - 2).astype(int)
             c0 = np.clip(np.floor(c), 0, cols - 2).astype(int)
             a, b = r - r0, c - c0
-            hm = ((1 - a) * (1 - b) * H[r0, c0] + (1 - a) * b * H[r0, c0 + 1]
-                  + a * (1 - b) * H[r0 + 1, c0] + a * b * H[r0 + 1, c0 + 1])
+            hm = (
+                (1 - a) * (1 - b) * H[r0, c0]
+                + (1 - a) * b * H[r0, c0 + 1]
+                + a * (1 - b) * H[r0 + 1, c0]
+                + a * b * H[r0 + 1, c0 + 1]
+            )
             d = h_meas - hm
             dc = d - d.mean()
             misfits = {"mad": np.abs(d), "msd": d * d, "mad_demeaned": np.abs(dc), "msd_demeaned": dc * dc}
@@ -156,7 +160,8 @@ def test_correlation_surface_matches_numpy_reference():
     ref, on_ref = _numpy_surface(H, row, col, h_meas, w)
     lat, lon = geo(ROUGH, row, col)
     surfaces = jax.jit(lambda m, a, b, h: {k: correlation_surface(m, a, b, h, w, k) for k in ref})(
-        ROUGH, lat, lon, h_meas)
+        ROUGH, lat, lon, h_meas
+    )
     assert 0 < on_ref.sum() < on_ref.size
     for k, (J, on) in surfaces.items():
         np.testing.assert_array_equal(np.asarray(on), on_ref)
@@ -291,8 +296,8 @@ def test_vmap_equals_per_track_and_sigma_forms():
     single = jax.jit(tercom_fix, static_argnums=2)
     accepted = []
     for t in range(len(offs)):
-        one = single(ROUGH, jax.tree.map(lambda x: x[t], prof), PARAMS, jnp.asarray(sig[t]))  # [2] form
-        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(jax.tree.map(lambda x: x[t], batched))):
+        one = single(ROUGH, jax.tree.map(lambda x, t=t: x[t], prof), PARAMS, jnp.asarray(sig[t]))  # [2] form
+        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(jax.tree.map(lambda x, t=t: x[t], batched))):
             a = np.asarray(a)
             if a.dtype.kind == "f":  # batching may only reorder float arithmetic: rounding
                 np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
@@ -351,11 +356,20 @@ def test_search_ellipse_and_chi2_gate():
 
 def _cosines():
     """An analytic smooth surface: sum of A cos(a r + b c + phi), r, c in cells."""
-    terms = [(40.0, 2 * np.pi / 23, 0.1, 0.3), (30.0, 0.05, 2 * np.pi / 21, 1.0),
-             (25.0, 0.2, -0.22, 2.0), (20.0, -0.15, 0.25, 0.5)]
+    terms = [
+        (40.0, 2 * np.pi / 23, 0.1, 0.3),
+        (30.0, 0.05, 2 * np.pi / 21, 1.0),
+        (25.0, 0.2, -0.22, 2.0),
+        (20.0, -0.15, 0.25, 0.5),
+    ]
     f = lambda r, c: 600.0 + sum(A * np.cos(a * r + b * c + p) for A, a, b, p in terms)
-    grad = lambda r, c: np.stack([sum(-A * a * np.sin(a * r + b * c + p) for A, a, b, p in terms),
-                                  sum(-A * b * np.sin(a * r + b * c + p) for A, a, b, p in terms)], -1)
+    grad = lambda r, c: np.stack(
+        [
+            sum(-A * a * np.sin(a * r + b * c + p) for A, a, b, p in terms),
+            sum(-A * b * np.sin(a * r + b * c + p) for A, a, b, p in terms),
+        ],
+        -1,
+    )
     curvature = sum(abs(A) * (a * a + b * b) for A, a, b, p in terms)  # >= max|f_rr| + max|f_cc|
     return f, grad, curvature
 

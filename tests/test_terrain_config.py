@@ -105,8 +105,15 @@ def test_file_source_resolves_relative_paths_and_suffixes(tmp_path):
     np.testing.assert_array_equal(back.heights, m.heights)
     data = np.arange(120.0).reshape(10, 12).astype(np.float32)
     with rasterio.open(
-        tmp_path / "dem.tif", "w", driver="GTiff", width=12, height=10, count=1, dtype="float32",
-        crs="EPSG:4326", transform=north_up(-84.0, 36.0, 1 / 3600, 1 / 3600),
+        tmp_path / "dem.tif",
+        "w",
+        driver="GTiff",
+        width=12,
+        height=10,
+        count=1,
+        dtype="float32",
+        crs="EPSG:4326",
+        transform=north_up(-84.0, 36.0, 1 / 3600, 1 / 3600),
     ) as ds:
         ds.write(data, 1)
     tif = open_map(tmp_path / "dem.tif")

@@ -83,8 +83,16 @@ def write_dted(path, heights, south_deg, west_deg, void=None):
     if void is not None:
         data[void] = -32767
     with rasterio.open(
-        path, "w", driver="DTED", width=121, height=121, count=1, dtype="int16",
-        crs="EPSG:4326", transform=transform, nodata=-32767,
+        path,
+        "w",
+        driver="DTED",
+        width=121,
+        height=121,
+        count=1,
+        dtype="int16",
+        crs="EPSG:4326",
+        transform=transform,
+        nodata=-32767,
     ) as ds:
         ds.write(data, 1)
 
@@ -128,8 +136,16 @@ def test_dted_voids_raise_fill_or_stay_off_map(tmp_path):
 
 def write_geotiff(path, data_north_first, transform, crs="EPSG:4326", nodata=-9999.0):
     with rasterio.open(
-        path, "w", driver="GTiff", width=data_north_first.shape[1], height=data_north_first.shape[0],
-        count=1, dtype="float32", crs=crs, transform=transform, nodata=nodata,
+        path,
+        "w",
+        driver="GTiff",
+        width=data_north_first.shape[1],
+        height=data_north_first.shape[0],
+        count=1,
+        dtype="float32",
+        crs=crs,
+        transform=transform,
+        nodata=nodata,
     ) as ds:
         ds.write(data_north_first.astype(np.float32), 1)
 

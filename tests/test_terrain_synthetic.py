@@ -7,8 +7,8 @@ from scipy.special import gamma, kv
 from tanjax.terrain import (
     PAPER_TABLE1,
     fractal_heights,
-    grid_cells,
     gradient,
+    grid_cells,
     map_centre,
     paper_terrain1,
     paper_terrain2,
@@ -72,7 +72,9 @@ def test_ridges_are_periodic_rough_across_and_constant_along():
     row = a[0, :160]  # 8 periods
     np.testing.assert_allclose(row.std(), sigma, rtol=1e-12)
     diff = np.roll(row, -1) - row  # periodic difference over whole periods
-    np.testing.assert_allclose(np.sqrt(np.mean(diff**2)), np.sqrt(np.sum(c**2 * (1 - np.cos(2 * np.pi * k * CELL / period)))), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.sqrt(np.mean(diff**2)), np.sqrt(np.sum(c**2 * (1 - np.cos(2 * np.pi * k * CELL / period)))), rtol=1e-12
+    )
     assert k.max() == 9  # harmonics strictly below Nyquist (period / 2 cells)
 
 

@@ -33,7 +33,9 @@ class FilterConfig:
     rate_hz: float = field(default=1.0, metadata={"min": 0.1, "max": 10.0, "doc": "filter epochs per second"})
     init_pos_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial north/east error 1-sigma"})
     init_alt_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial down error 1-sigma"})
-    init_vel_sigma_mps: float = field(default=0.1, metadata={"min": 0.0, "doc": "initial velocity error 1-sigma per axis"})
+    init_vel_sigma_mps: float = field(
+        default=0.1, metadata={"min": 0.0, "doc": "initial velocity error 1-sigma per axis"}
+    )
     init_att_sigma_deg: float = field(
         default=0.05, metadata={"min": 0.0, "max": 10.0, "doc": "initial tilt error 1-sigma (north, east axes)"}
     )
@@ -55,11 +57,13 @@ class FilterConfig:
     odometer_sigma_mps: float = field(default=0.0, metadata={"min": 0.0, "doc": "odometer noise (0: the sensor's)"})
     baro_vertical_only: bool = field(
         default=False,
-        metadata={"doc": "the barometer corrects only the vertical channel (down position and velocity). "
-                         "Its bias, scale-factor and atmospheric errors are slow; taken as white noise "
-                         "they make the full update overconfident in the tilt and horizontal velocity "
-                         "it observes through the vertical channel, but that information is real, and "
-                         "the full update converges more TERCOM tracks (see the Table 2 notes)"},
+        metadata={
+            "doc": "the barometer corrects only the vertical channel (down position and velocity). "
+            "Its bias, scale-factor and atmospheric errors are slow; taken as white noise "
+            "they make the full update overconfident in the tilt and horizontal velocity "
+            "it observes through the vertical channel, but that information is real, and "
+            "the full update converges more TERCOM tracks (see the Table 2 notes)"
+        },
     )
     baro_sigma_m: float = field(
         default=0.0, metadata={"min": 0.0, "doc": "baro measurement sigma (0: all baro errors of the sensor model)"}
@@ -127,14 +131,20 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     averages them down and becomes overconfident in the aided components (height with
     baro, position with GPS); with white-only sensors the filter is consistent.
     """
-    a_sig, a_tau, a_psd = _bias_state(cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw)
+    a_sig, a_tau, a_psd = _bias_state(
+        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw
+    )
     g_sig, g_tau, g_psd = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw)
     if not gps.clock_drift_tau > 0:
         raise ValueError(f"gps clock drift time constant {gps.clock_drift_tau!r} s: the filter needs tau > 0")
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
-        [p, p, cfg.init_alt_sigma_m] + [cfg.init_vel_sigma_mps] * 3 + [t, t, hd]
-        + [a_sig] * 3 + [g_sig] * 3 + [gps.clock_bias_sigma, gps.clock_drift_sigma]
+        [p, p, cfg.init_alt_sigma_m]
+        + [cfg.init_vel_sigma_mps] * 3
+        + [t, t, hd]
+        + [a_sig] * 3
+        + [g_sig] * 3
+        + [gps.clock_bias_sigma, gps.clock_drift_sigma]
     )
     three = lambda x: jnp.full(3, x, dtype=jnp.float64)
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
@@ -159,7 +169,11 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     else:
         odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
     pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
-    for key, value in (("odometer_sigma_mps", odo_sigma), ("baro_sigma_m", baro_sigma), ("pseudorange_sigma_m", pr_sigma)):
+    for key, value in (
+        ("odometer_sigma_mps", odo_sigma),
+        ("baro_sigma_m", baro_sigma),
+        ("pseudorange_sigma_m", pr_sigma),
+    ):
         if not value > 0:
             raise ValueError(f"filter.{key}: the sensor model has no noise, so set a measurement sigma > 0")
     return FilterParams(

@@ -80,9 +80,7 @@ def _rate_jacobians(nav, rm, rn):
             jnp.stack([-ve / (rn * cl**2 * rm), z, -ve * tl / rn**2]),
         ]
     )
-    w_en_v = jnp.stack(
-        [jnp.stack([z, 1.0 / rn, z]), jnp.stack([-1.0 / rm, z, z]), jnp.stack([z, -tl / rn, z])]
-    )
+    w_en_v = jnp.stack([jnp.stack([z, 1.0 / rn, z]), jnp.stack([-1.0 / rm, z, z]), jnp.stack([z, -tl / rn, z])])
     return w_ie_p, w_en_p, w_en_v
 
 

@@ -48,8 +48,10 @@ class ScenarioConfig:
     )
     waypoint_origin_deg: tuple[float, ...] = field(
         default=(),
-        metadata={"doc": "[lat_deg, lon_deg] that north_east_m waypoints start from; empty: the "
-                         "map's metric origin (its centre for synthetic maps, cell [0, 0] for geographic ones)"},
+        metadata={
+            "doc": "[lat_deg, lon_deg] that north_east_m waypoints start from; empty: the "
+            "map's metric origin (its centre for synthetic maps, cell [0, 0] for geographic ones)"
+        },
     )
     waypoint_radius_m: float = field(
         default=10.0, metadata={"min": 0.1, "max": 10000.0, "doc": "switch to the next waypoint within this distance"}
@@ -61,7 +63,8 @@ class ScenarioConfig:
     duration_s: float = field(default=750.0, metadata={"min": 0.0, "max": 1e6})
     loop: bool = field(default=True, metadata={"doc": "repeat the route; else stop on the last waypoint"})
     max_pitch_deg: float | None = field(
-        default=None, metadata={"min": 0.0, "max": 89.0, "doc": "reject a route whose pitch exceeds this (unset: no limit)"}
+        default=None,
+        metadata={"min": 0.0, "max": 89.0, "doc": "reject a route whose pitch exceeds this (unset: no limit)"},
     )
     start_from_rest: bool = False
     max_accel_mps2: float = field(default=2.0, metadata={"min": 0.01, "max": 100.0})
@@ -81,7 +84,9 @@ class ScenarioConfig:
             if self.waypoint_frame == "lat_lon_deg" and not (abs(wp[0]) < 89.0 and abs(wp[1]) <= 360.0):
                 raise ScenarioError(f"waypoints[{i}] = {_fmt(wp)}: not a [lat_deg, lon_deg] (|lat| < 89)")
         if len(self.waypoint_origin_deg) not in (0, 2):
-            raise ScenarioError(f"waypoint_origin_deg = {_fmt(self.waypoint_origin_deg)}: expected [] or [lat_deg, lon_deg]")
+            raise ScenarioError(
+                f"waypoint_origin_deg = {_fmt(self.waypoint_origin_deg)}: expected [] or [lat_deg, lon_deg]"
+            )
         steps = self.duration_s * self.imu_rate_hz
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
             raise ScenarioError(

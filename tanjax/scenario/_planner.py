@@ -101,8 +101,17 @@ def _drive(m: TerrainMap, wp_lat, wp_lon, limits, n_steps, loop):
     _, yaw0 = target(lat0, lon0, h0, 1)
     pitch0 = _slope_pitch(m, lat0, lon0, h0, yaw0)
     speed0 = jnp.asarray(start_speed, dtype=jnp.float64)
-    first = _Drive(lat0, lon0, h0, _velocity(speed0, pitch0, yaw0), yaw0, pitch0, speed0,
-                   jnp.asarray(1, dtype=jnp.int32), jnp.zeros(()))
+    first = _Drive(
+        lat0,
+        lon0,
+        h0,
+        _velocity(speed0, pitch0, yaw0),
+        yaw0,
+        pitch0,
+        speed0,
+        jnp.asarray(1, dtype=jnp.int32),
+        jnp.zeros(()),
+    )
     _, rest = jax.lax.scan(step, first, None, length=n_steps)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
 
@@ -120,8 +129,9 @@ def _check_waypoints(cfg: ScenarioConfig, p: ScenarioParams, m: TerrainMap):
                 f"or within tercom_margin_m = {p.margin:g} of its edge"
             )
     zero = np.zeros_like(p.waypoint_lat)
-    ne = np.asarray(earth.geodetic_to_ned_offset(p.waypoint_lat[0], p.waypoint_lon[0], 0.0,
-                                                 p.waypoint_lat, p.waypoint_lon, zero))[:, :2]
+    ne = np.asarray(
+        earth.geodetic_to_ned_offset(p.waypoint_lat[0], p.waypoint_lon[0], 0.0, p.waypoint_lat, p.waypoint_lon, zero)
+    )[:, :2]
     n = len(ne)
     legs = range(n) if p.loop else range(n - 1)
     for i in legs:
@@ -203,10 +213,10 @@ def build_truth(cfg: ScenarioConfig, terrain_map: TerrainMap) -> Truth:
     """
     p = cfg.params(terrain_map)
     _check_waypoints(cfg, p, terrain_map)
-    limits = jnp.array([p.speed, p.max_yaw_rate, p.max_accel, p.waypoint_radius, p.sensor_height, p.dt,
-                        p.start_speed])
-    d = _drive(terrain_map, jnp.asarray(p.waypoint_lat), jnp.asarray(p.waypoint_lon), limits,
-               n_steps=p.n_steps, loop=p.loop)
+    limits = jnp.array([p.speed, p.max_yaw_rate, p.max_accel, p.waypoint_radius, p.sensor_height, p.dt, p.start_speed])
+    d = _drive(
+        terrain_map, jnp.asarray(p.waypoint_lat), jnp.asarray(p.waypoint_lon), limits, n_steps=p.n_steps, loop=p.loop
+    )
     _check_trajectory(cfg, p, terrain_map, d)
     euler = jnp.stack([jnp.zeros_like(d.pitch), d.pitch, d.yaw], axis=-1)
     C_bn = dcm_from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
@@ -230,14 +240,16 @@ class ScenarioSummary(NamedTuple):
 
     def describe(self) -> str:
         """A few lines for the CLI."""
-        return "\n".join([
-            f"duration      {self.duration_s:.2f} s, path {self.path_length_m / 1000:.3f} km",
-            f"max pitch     {self.max_pitch_deg:+.2f} deg at t = {self.max_pitch_time_s:.2f} s "
-            f"({self.max_pitch_lat_deg:.5f}, {self.max_pitch_lon_deg:.5f}) deg",
-            f"max yaw rate  {self.max_yaw_rate_deg_per_s:.3f} deg/s",
-            f"on the ground max |offset| {self.max_surface_offset_m * 1000:.3f} mm, "
-            f"rms {self.rms_surface_offset_m * 1000:.3f} mm",
-        ])
+        return "\n".join(
+            [
+                f"duration      {self.duration_s:.2f} s, path {self.path_length_m / 1000:.3f} km",
+                f"max pitch     {self.max_pitch_deg:+.2f} deg at t = {self.max_pitch_time_s:.2f} s "
+                f"({self.max_pitch_lat_deg:.5f}, {self.max_pitch_lon_deg:.5f}) deg",
+                f"max yaw rate  {self.max_yaw_rate_deg_per_s:.3f} deg/s",
+                f"on the ground max |offset| {self.max_surface_offset_m * 1000:.3f} mm, "
+                f"rms {self.rms_surface_offset_m * 1000:.3f} mm",
+            ]
+        )
 
 
 def surface_offset(truth: Truth, terrain_map: TerrainMap, sensor_height_m):
@@ -255,7 +267,9 @@ def scenario_summary(truth: Truth, terrain_map: TerrainMap, sensor_height_m) -> 
     offset = np.asarray(surface_offset(truth, terrain_map, sensor_height_m))
     return ScenarioSummary(
         duration_s=float(truth.time_s[-1] - truth.time_s[0]),
-        path_length_m=float(np.sum(0.5 * (np.linalg.norm(v[1:], axis=-1) + np.linalg.norm(v[:-1], axis=-1))) * truth.dt),
+        path_length_m=float(
+            np.sum(0.5 * (np.linalg.norm(v[1:], axis=-1) + np.linalg.norm(v[:-1], axis=-1))) * truth.dt
+        ),
         max_pitch_deg=math.degrees(pitch[k]),
         max_pitch_time_s=float(truth.time_s[k]),
         max_pitch_lat_deg=math.degrees(float(truth.lat[k])),

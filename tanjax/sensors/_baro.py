@@ -98,9 +98,7 @@ def baro_measure(state: BaroState, p: BaroParams, z, h_true, dt):
     phi = jnp.exp(-jnp.asarray(dt, float) / p.delay_tau)
     delay_error = phi * state.delay_error - p.delay_tau * rate * (1.0 - phi)
     atmospheric = gauss_markov(state.atmospheric, z[0], p.atmospheric_sigma, p.atmospheric_tau, dt)
-    h_meas = (
-        h_true + atmospheric + delay_error + state.bias + state.scale_factor * h_true + p.noise_sigma * z[1]
-    )
+    h_meas = h_true + atmospheric + delay_error + state.bias + state.scale_factor * h_true + p.noise_sigma * z[1]
     state = state._replace(
         atmospheric=atmospheric, delay_error=delay_error, h_prev=jnp.asarray(h_true, float), started=jnp.ones((), bool)
     )

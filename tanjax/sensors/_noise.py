@@ -109,7 +109,7 @@ def noise_block(key, first, n, dim):
 def gauss_markov(x, z, sigma, tau, dt):
     """One exact step of dx/dt = -x / tau + w, stationary standard deviation sigma:
 
-        x(t + dt) = phi x(t) + sigma sqrt(1 - phi^2) z,   phi = exp(-dt / tau).
+    x(t + dt) = phi x(t) + sigma sqrt(1 - phi^2) z,   phi = exp(-dt / tau).
     """
     r = jnp.asarray(dt, float) / tau  # tau = 0 gives white noise, tau = inf a constant
     return jnp.exp(-r) * x + sigma * jnp.sqrt(-jnp.expm1(-2.0 * r)) * z

@@ -15,6 +15,15 @@ from tanjax.tan.tercom import (
 )
 
 __all__ = [
-    "METRICS", "Profile", "TercomChecks", "TercomConfig", "TercomFix", "TercomParams",
-    "correlation_surface", "profile_init", "profile_push", "profile_shift", "tercom_fix",
+    "METRICS",
+    "Profile",
+    "TercomChecks",
+    "TercomConfig",
+    "TercomFix",
+    "TercomParams",
+    "correlation_surface",
+    "profile_init",
+    "profile_push",
+    "profile_shift",
+    "tercom_fix",
 ]

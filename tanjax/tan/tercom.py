@@ -83,34 +83,50 @@ class TercomConfig:
 
     profile_length: int = field(default=64, metadata={"min": 4, "doc": "profile samples N"})
     sample_spacing_cells: float = field(
-        default=1.0, metadata={"min": 0.1, "max": 10.0,
-                               "doc": "along-track distance between profile samples, in map cells"})
+        default=1.0,
+        metadata={"min": 0.1, "max": 10.0, "doc": "along-track distance between profile samples, in map cells"},
+    )
     fix_interval_samples: int = field(
-        default=64, metadata={"min": 1, "doc": "samples pushed between fix attempts; the overlap "
-                              "of successive profiles is profile_length - fix_interval_samples"})
+        default=64,
+        metadata={
+            "min": 1,
+            "doc": "samples pushed between fix attempts; the overlap "
+            "of successive profiles is profile_length - fix_interval_samples",
+        },
+    )
     window_cells: int = field(
-        default=20, metadata={"min": 2, "max": 200, "doc": "search window half-width (static cap), cells"})
+        default=20, metadata={"min": 2, "max": 200, "doc": "search window half-width (static cap), cells"}
+    )
     window_from_sigma: bool = field(
-        default=True, metadata={"doc": "search only the window_sigma_k ellipse of the filter covariance"})
-    window_sigma_k: float = field(
-        default=3.0, metadata={"min": 0.5, "max": 10.0, "doc": "search ellipse size, sigmas"})
+        default=True, metadata={"doc": "search only the window_sigma_k ellipse of the filter covariance"}
+    )
+    window_sigma_k: float = field(default=3.0, metadata={"min": 0.5, "max": 10.0, "doc": "search ellipse size, sigmas"})
     min_window_cells: int = field(
-        default=4, metadata={"min": 1, "doc": "the search always covers +-this many cells about the INS "
-                             "position, however small the filter's sigma (map and baro errors move the "
-                             "minimum by a cell or two, and the best must be bracketed)"})
+        default=4,
+        metadata={
+            "min": 1,
+            "doc": "the search always covers +-this many cells about the INS "
+            "position, however small the filter's sigma (map and baro errors move the "
+            "minimum by a cell or two, and the best must be bracketed)",
+        },
+    )
     metric: str = field(default="msd_demeaned", metadata={"choices": METRICS, "doc": "correlation metric"})
     uniqueness_ratio: float = field(
-        default=0.8, metadata={"min": 0.0, "max": 1.0,
-                               "doc": "accept if best / second-best local minimum < this"})
+        default=0.8, metadata={"min": 0.0, "max": 1.0, "doc": "accept if best / second-best local minimum < this"}
+    )
     exclusion_cells: int = field(
-        default=2, metadata={"min": 1, "doc": "Chebyshev radius around the best with no competitor"})
+        default=2, metadata={"min": 1, "doc": "Chebyshev radius around the best with no competitor"}
+    )
     min_roughness_m: float = field(
-        default=5.0, metadata={"min": 0.0, "doc": "minimum std of the measured profile (sigma_T)"})
+        default=5.0, metadata={"min": 0.0, "doc": "minimum std of the measured profile (sigma_T)"}
+    )
     subcell: bool = field(default=True, metadata={"doc": "Gauss-Newton sub-cell refinement"})
     fix_sigma_floor_m: float = field(
-        default=5.0, metadata={"min": 0.0, "doc": "1-sigma added in quadrature to the fix noise, N and E"})
+        default=5.0, metadata={"min": 0.0, "doc": "1-sigma added in quadrature to the fix noise, N and E"}
+    )
     chi2_gate_prob: float = field(
-        default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"})
+        default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"}
+    )
     height_fix: bool = field(default=True, metadata={"doc": "also fix height from the map at the fix"})
     map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "doc": "map height error 1-sigma"})
 
@@ -228,8 +244,10 @@ def profile_push(profile: Profile, lat, lon, h_meas) -> Profile:
     """Append one sample (INS lat, lon; measured terrain height), overwriting the oldest."""
     i = profile.count % profile.lat.shape[0]
     return Profile(
-        profile.lat.at[i].set(lat), profile.lon.at[i].set(lon),
-        profile.h_meas.at[i].set(h_meas), profile.count + 1,
+        profile.lat.at[i].set(lat),
+        profile.lon.at[i].set(lon),
+        profile.h_meas.at[i].set(h_meas),
+        profile.count + 1,
     )
 
 
@@ -286,8 +304,9 @@ def correlation_surface(terrain_map: terrain.TerrainMap, lat, lon, h_meas, windo
         return h - (h_c[:-1] + a * (h_c[1:] - h_c[:-1]))
 
     def mean_over_points(f):
-        total, _ = lax.scan(lambda acc, pt: (acc + f(diff(pt)), None),
-                            jnp.zeros((2 * w + 1, 2 * w + 1)), points, unroll=_UNROLL)
+        total, _ = lax.scan(
+            lambda acc, pt: (acc + f(diff(pt)), None), jnp.zeros((2 * w + 1, 2 * w + 1)), points, unroll=_UNROLL
+        )
         return total / h_meas.shape[0]
 
     mu = mean_over_points(lambda d: d) if metric.endswith("_demeaned") else 0.0
@@ -305,15 +324,14 @@ def _local_minima(J):
     for a in range(3):
         for b in range(3):
             if (a, b) != (1, 1):
-                is_min = is_min & (J <= p[a:a + n, b:b + n])
+                is_min = is_min & (J <= p[a : a + n, b : b + n])
     return is_min
 
 
 def _inv2(M):
     """Inverse and determinant of 2x2 matrices."""
     det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
-    adj = jnp.stack([jnp.stack([M[..., 1, 1], -M[..., 0, 1]], -1),
-                     jnp.stack([-M[..., 1, 0], M[..., 0, 0]], -1)], -2)
+    adj = jnp.stack([jnp.stack([M[..., 1, 1], -M[..., 0, 1]], -1), jnp.stack([-M[..., 1, 0], M[..., 0, 0]], -1)], -2)
     return adj / det[..., None, None], det
 
 
@@ -331,8 +349,7 @@ def _map_along(terrain_map, lat, lon, s):
     return h, g, ok
 
 
-def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams,
-               sigma_ne_m) -> TercomFix:
+def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m) -> TercomFix:
     """Correlate the profile with the map and return a fix of its last point (see module doc).
 
     sigma_ne_m: the filter's N/E position uncertainty at the last point, [2] 1-sigma (m) or
@@ -344,8 +361,9 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
     lat, lon, h_meas = _chronological(profile)
     lat_n, lon_n, h_n = lat[-1], lon[-1], h_meas[-1]
     P = _covariance(sigma_ne_m)
-    cell = earth.geodetic_to_ned_offset(lat_n, lon_n, h_n, lat_n + terrain_map.dlat,
-                                        lon_n + terrain_map.dlon, h_n)[:2]  # m per cell, N/E
+    cell = earth.geodetic_to_ned_offset(lat_n, lon_n, h_n, lat_n + terrain_map.dlat, lon_n + terrain_map.dlon, h_n)[
+        :2
+    ]  # m per cell, N/E
 
     # 1. correlation surface and candidates
     J, cand = correlation_surface(terrain_map, lat, lon, h_meas, w, p.metric)
@@ -369,8 +387,13 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
     second = jnp.min(jnp.where(_local_minima(Jm) & far, Jm, jnp.inf))
     eps = _METRIC_RESOLUTION_M if p.metric.startswith("mad") else _METRIC_RESOLUTION_M**2
     ratio = (best + eps) / (second + eps)
-    interior = (a >= 1) & (a <= 2 * w - 1) & (b >= 1) & (b <= 2 * w - 1) & jnp.all(
-        lax.dynamic_slice(cand, (a - 1, b - 1), (3, 3)))
+    interior = (
+        (a >= 1)
+        & (a <= 2 * w - 1)
+        & (b >= 1)
+        & (b <= 2 * w - 1)
+        & jnp.all(lax.dynamic_slice(cand, (a - 1, b - 1), (3, 3)))
+    )
     roughness = jnp.std(h_meas, ddof=1)  # sigma_T and sigma_Z as in tanjax.terrain (NumPy there)
     sigma_z = jnp.std(jnp.diff(h_meas), ddof=1)
 
@@ -396,7 +419,8 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
 
     blank = jnp.zeros(n), jnp.zeros((n, 2))
     s, r, g, (h_along, g_along, ok_along) = lax.fori_loop(
-        0, steps + 1, gauss_newton, (s0, *blank, (*blank, jnp.zeros(n, bool))))
+        0, steps + 1, gauss_newton, (s0, *blank, (*blank, jnp.zeros(n, bool)))
+    )
 
     # 4. fix noise from the curvature at the final shift
     A = g.T @ g
@@ -416,8 +440,15 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
     chi2 = nu @ S_inv @ nu
     in_gate = chi2 <= p.chi2_gate
 
-    checks = TercomChecks(profile.count >= n, on_map, interior, ratio < p.uniqueness_ratio,
-                          roughness >= p.min_roughness_m, conditioned, in_gate)
+    checks = TercomChecks(
+        profile.count >= n,
+        on_map,
+        interior,
+        ratio < p.uniqueness_ratio,
+        roughness >= p.min_roughness_m,
+        conditioned,
+        in_gate,
+    )
     accepted = jnp.all(jnp.stack(checks))
 
     # the fix (and the map height there: the last shifted point), inert when rejected
@@ -431,9 +462,22 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
     var_h = jnp.where(height_accepted, var_h, _REJECTED_VAR_M2)
     R_ned = jnp.block([[R, -Rg[:, None]], [-Rg[None, :], var_h[None, None]]])
     return TercomFix(
-        lat=lat_f, lon=lon_f, h=jnp.where(height_accepted, h_along[-1], h_n), R=R, R_ned=R_ned,
-        accepted=accepted, height_accepted=height_accepted,
-        innovation=jnp.where(accepted, nu, 0.0), S=P + R, chi2=chi2,
-        best=best, second=second, ratio=ratio, shift=s, n_candidates=jnp.sum(cand),
-        roughness=roughness, sigma_z=sigma_z, checks=checks,
+        lat=lat_f,
+        lon=lon_f,
+        h=jnp.where(height_accepted, h_along[-1], h_n),
+        R=R,
+        R_ned=R_ned,
+        accepted=accepted,
+        height_accepted=height_accepted,
+        innovation=jnp.where(accepted, nu, 0.0),
+        S=P + R,
+        chi2=chi2,
+        best=best,
+        second=second,
+        ratio=ratio,
+        shift=s,
+        n_candidates=jnp.sum(cand),
+        roughness=roughness,
+        sigma_z=sigma_z,
+        checks=checks,
     )

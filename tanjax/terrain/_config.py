@@ -73,9 +73,7 @@ class TerrainConfig:
             if "choices" in meta and value not in meta["choices"]:
                 raise TerrainError(f"terrain.{f.name} = {value!r}: expected one of {meta['choices']}")
             if "min" in meta and not meta["min"] <= value <= meta.get("max", float("inf")):
-                raise TerrainError(
-                    f"terrain.{f.name} = {value!r}: expected {meta['min']} .. {meta.get('max', 'inf')}"
-                )
+                raise TerrainError(f"terrain.{f.name} = {value!r}: expected {meta['min']} .. {meta.get('max', 'inf')}")
         if self.source == "file" and not self.path:
             raise TerrainError("terrain.path: required when terrain.source = 'file'")
         if self.source in PRESETS:
@@ -120,9 +118,7 @@ def load_terrain(cfg: TerrainConfig, base_dir=None) -> TerrainMap:
         if not path.is_absolute() and base_dir is not None:
             path = Path(base_dir) / path
         return load_file(path, cfg.nodata, cfg.resample_arcsec)
-    anchor = dict(
-        origin_lat_deg=cfg.origin_lat_deg, origin_lon_deg=cfg.origin_lon_deg, mean_height_m=cfg.mean_height_m
-    )
+    anchor = dict(origin_lat_deg=cfg.origin_lat_deg, origin_lon_deg=cfg.origin_lon_deg, mean_height_m=cfg.mean_height_m)
     if cfg.source in PRESETS:
         return PRESETS[cfg.source](**anchor)
     n = grid_cells_of(cfg)

@@ -5,7 +5,6 @@ above the ellipsoid, i.e. the geoid undulation (about -30 m in Tennessee) is ign
 simulation is self-consistent: the truth vehicle drives on the same map the filter uses.
 """
 
-
 import h5py
 import jax
 import jax.numpy as jnp
@@ -135,8 +134,7 @@ def load_raster(path, nodata="error") -> TerrainMap:
     with rasterio.open(path) as ds:
         if ds.crs is None or not ds.crs.is_geographic:
             raise ValueError(
-                f"{path}: CRS {ds.crs} is not geographic lat/lon; reproject it first "
-                "(gdalwarp -t_srs EPSG:4326)"
+                f"{path}: CRS {ds.crs} is not geographic lat/lon; reproject it first (gdalwarp -t_srs EPSG:4326)"
             )
         t = ds.transform
         if t.b != 0 or t.d != 0:
@@ -150,8 +148,9 @@ def load_raster(path, nodata="error") -> TerrainMap:
     if t.a < 0:
         heights, lon_first = heights[:, ::-1], t.c + (cols - 0.5) * t.a
     heights = _handle_voids(heights, nodata, str(path))
-    return geographic_map(heights, np.deg2rad(lat_first), np.deg2rad(lon_first),
-                          np.deg2rad(abs(t.e)), np.deg2rad(abs(t.a)))
+    return geographic_map(
+        heights, np.deg2rad(lat_first), np.deg2rad(lon_first), np.deg2rad(abs(t.e)), np.deg2rad(abs(t.a))
+    )
 
 
 def save_map(m: TerrainMap, path):
@@ -181,6 +180,11 @@ def load_map(path) -> TerrainMap:
         a = {k: f.attrs[k] for k in ("lat0_rad", "lon0_rad", "dlat_rad", "dlon_rad", "spacing_m", "origin_m")}
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
     return TerrainMap(
-        f64(heights), f64(a["lat0_rad"]), f64(a["lon0_rad"]), f64(a["dlat_rad"]), f64(a["dlon_rad"]),
-        f64(a["spacing_m"]), f64(a["origin_m"]),
+        f64(heights),
+        f64(a["lat0_rad"]),
+        f64(a["lon0_rad"]),
+        f64(a["dlat_rad"]),
+        f64(a["dlon_rad"]),
+        f64(a["spacing_m"]),
+        f64(a["origin_m"]),
     )

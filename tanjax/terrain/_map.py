@@ -77,7 +77,11 @@ def metric_map(heights, origin_lat, origin_lon, spacing_n_m, spacing_e_m, first_
     lon0 = origin_lon + first_ne_m[1] / (r_n * np.cos(origin_lat))
     f = lambda x: jnp.asarray(x, dtype=jnp.float64)
     return TerrainMap(
-        heights, f(lat0), f(lon0), f(dlat), f(dlon),
+        heights,
+        f(lat0),
+        f(lon0),
+        f(dlat),
+        f(dlon),
         jnp.array([spacing_n_m, spacing_e_m], dtype=jnp.float64),
         jnp.asarray(first_ne_m, dtype=jnp.float64),
     )

@@ -29,7 +29,7 @@ def describe(m: TerrainMap) -> str:
     lines = [
         f"grid        {rows} rows (north) x {cols} columns (east)",
         f"spacing     {dn:.3f} m north x {de:.3f} m east "
-        f"({float(m.dlat) / ARCSEC:.4f}\" x {float(m.dlon) / ARCSEC:.4f}\")",
+        f'({float(m.dlat) / ARCSEC:.4f}" x {float(m.dlon) / ARCSEC:.4f}")',
         f"extent      {(rows - 1) * dn / 1000:.3f} km x {(cols - 1) * de / 1000:.3f} km between outer cell centres",
         f"bounds      lat {s:.6f} .. {n:.6f} deg, lon {w:.6f} .. {e:.6f} deg (cell edges)",
         f"heights     min {np.nanmin(h):.2f}  mean {np.nanmean(h):.2f}  max {np.nanmax(h):.2f} m"
@@ -72,8 +72,12 @@ def plot_terrain(m: TerrainMap, path, track=None, waypoints=None, title=None):
     h = np.asarray(m.heights)
     s, n, w, e = _bounds_deg(m)
     shaded = LightSource(azdeg=315, altdeg=45).shade(
-        np.nan_to_num(h[::-1], nan=np.nanmin(h)), cmap=colormaps["gist_earth"], blend_mode="overlay",
-        vert_exag=1.0, dx=float(m.spacing_m[1]), dy=float(m.spacing_m[0]),
+        np.nan_to_num(h[::-1], nan=np.nanmin(h)),
+        cmap=colormaps["gist_earth"],
+        blend_mode="overlay",
+        vert_exag=1.0,
+        dx=float(m.spacing_m[1]),
+        dy=float(m.spacing_m[0]),
     )
     fig = Figure(figsize=(8, 7))
     FigureCanvasAgg(fig)

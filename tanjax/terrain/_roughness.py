@@ -123,6 +123,10 @@ def roughness(m: TerrainMap, length_m=None, spacing_m=None, half_width_m=None) -
     lat_band = lat[0] + _offsets(2.0 * half_width_m, spacing_m) / float(r_m)
     block = _sample(m, lat_band[:, None], lon[None, :], "neighbourhood")
     return Roughness(
-        float(sigma_t(h)), float(sigma_z(h)), float(sigma_z_area(block)),
-        length_m, spacing_m, half_width_m,
+        float(sigma_t(h)),
+        float(sigma_z(h)),
+        float(sigma_z_area(block)),
+        length_m,
+        spacing_m,
+        half_width_m,
     )

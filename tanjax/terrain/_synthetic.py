@@ -98,8 +98,12 @@ def synthetic_map(
     rows, cols = np.shape(anomaly)
     first = (-0.5 * (rows - 1) * cell_m, -0.5 * (cols - 1) * cell_m)
     return metric_map(
-        mean_height_m + np.asarray(anomaly), np.deg2rad(origin_lat_deg), np.deg2rad(origin_lon_deg),
-        cell_m, cell_m, first_ne_m=first,
+        mean_height_m + np.asarray(anomaly),
+        np.deg2rad(origin_lat_deg),
+        np.deg2rad(origin_lon_deg),
+        cell_m,
+        cell_m,
+        first_ne_m=first,
     )
 
 
