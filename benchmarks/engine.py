@@ -56,8 +56,8 @@ def _setup(args):
 
     config = tanjax.load_config(args.config, args.set)
     t0 = time.perf_counter()
-    truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
-    return config, truth, terrain_map, time.perf_counter() - t0
+    world = tanjax.simulate_truth(config)
+    return config, world, time.perf_counter() - t0
 
 
 def _tanjax_worker(args):
@@ -67,9 +67,10 @@ def _tanjax_worker(args):
     import tanjax
     from tanjax import engine
 
-    config, truth, terrain_map, t_truth = _setup(args)
+    config, world, t_truth = _setup(args)
+    truth = world.truth
     n = args.n
-    progs, shared, params = engine.compile_tracks(config, truth, terrain_map)
+    progs, shared, params = engine.compile_tracks(config, world)
     schedule = progs.schedule
     # The per-device shape `engine.run` will use: its programs are compiled on every device
     # (in parallel threads, as the run does) by one init and one block call each.
@@ -95,10 +96,10 @@ def _tanjax_worker(args):
     best, cpu, compiling[0] = math.inf, math.inf, 0.0
     for _ in range(args.repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        res = tanjax.run(config, truth=truth, terrain_map=terrain_map, n_tracks=n, keep_output=False)
+        res = tanjax.run(config, world, n_tracks=n, keep_output=False)
         best, cpu = min(best, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
     steps = int(truth.f_b.shape[0])
-    padded = schedule.n_blocks * schedule.outputs_per_block * schedule.epochs_per_output * schedule.imu_per_epoch
+    padded = schedule.n_blocks * schedule.outputs_per_block * schedule.epochs_per_output * schedule.epoch.imu_per_epoch
     return dict(
         n=n,
         steps=steps,
@@ -161,13 +162,13 @@ def _pyins_worker(args):
             z = np.array([self.data.loc[t, "alt"] - pva["alt"]])  # down error = -(h_ins - h_meas)
             return z, error_model.position_error_jacobian(pva)[2:3], self.R
 
-    config, truth, terrain_map, t_truth = _setup(args)
+    config, (truth, terrain_map), t_truth = _setup(args)
     rng = np.random.RandomState(args.seed)
     schedule = engine.make_schedule(config, truth, terrain_map)
     shared = engine.shared_inputs(config, truth, schedule)
     params = engine.build_params(config, terrain_map)
     imu_p, filt_p = config.imu.params(), params.filter
-    T, imu_per_epoch, dt = truth.f_b.shape[0], schedule.imu_per_epoch, float(truth.dt)
+    T, imu_per_epoch, dt = truth.f_b.shape[0], schedule.epoch.imu_per_epoch, float(truth.dt)
     t = np.asarray(truth.time_s)
     lla = np.column_stack([np.rad2deg(np.asarray(truth.lat)), np.rad2deg(np.asarray(truth.lon)), np.asarray(truth.h)])
     v_ned, rph = np.asarray(truth.v_ned), np.rad2deg(np.asarray(truth.euler))
@@ -188,12 +189,12 @@ def _pyins_worker(args):
     increments = strapdown.compute_increments_from_imu(imu, "increment")
 
     # Aiding times from the engine's own masks (padded epochs are masked off there).
-    masks = np.asarray(shared.masks).reshape(-1, shared.masks.shape[-1])
-    epoch_end = (np.arange(masks.shape[0]) + 1) * imu_per_epoch
-    odo_idx = epoch_end[masks[:, 0]]
-    baro_idx = epoch_end[masks[:, 1]]
+    aids = shared.epochs.aids
+    epoch_end = (np.arange(aids.odometer.size) + 1) * imu_per_epoch
+    odo_idx = epoch_end[np.asarray(aids.odometer).ravel()]
+    baro_idx = epoch_end[np.asarray(aids.baro).ravel()]
     block_imu = schedule.outputs_per_block * schedule.epochs_per_output * imu_per_epoch
-    fix_idx = ((np.arange(schedule.n_blocks) + 1) * block_imu)[np.asarray(shared.fix_mask)]
+    fix_idx = ((np.arange(schedule.n_blocks) + 1) * block_imu)[np.asarray(shared.fix_enabled)]
     speed = np.linalg.norm(v_ned[odo_idx], axis=1) + float(filt_p.odometer_sigma) * rng.randn(len(odo_idx))
     odo = pd.DataFrame({"VX": speed, "VY": 0.0, "VZ": 0.0}, index=t[odo_idx])
     baro_sd = float(filt_p.baro_sigma)
@@ -221,7 +222,7 @@ def _pyins_worker(args):
             gyro_model,
             accel_model,
             meas,
-            time_step=schedule.dt_epoch,
+            time_step=schedule.epoch.dt_epoch,
         )
 
     # Numba JIT (first strapdown call in this process) and other one-time costs: a short
@@ -259,7 +260,7 @@ def _pyins_worker(args):
         fix_sd=fix_sd,
         baro_sd=baro_sd,
         odo_sd=float(filt_p.odometer_sigma),
-        time_step=schedule.dt_epoch,
+        time_step=schedule.epoch.dt_epoch,
         final_err_ned_m=[float(x) for x in err[-1]],
         window_s=[w0, w1],
         rms_err_ne_m=float(np.sqrt(np.mean(np.sum(err[window, :2] ** 2, axis=1)))) if window.any() else None,

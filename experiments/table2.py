@@ -57,11 +57,9 @@ def main(argv=None):
         cfg = tanjax.load_config(ROOT / "configs" / "table2" / f"{name}.toml")
         n = args.tracks or cfg.monte_carlo.n_tracks
         path = out / f"{name}.h5"
-        truth, terrain_map = tanjax.simulate_truth(cfg, return_map=True)
+        world = tanjax.simulate_truth(cfg)
         with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
-            res = tanjax.run(
-                cfg, truth=truth, terrain_map=terrain_map, n_tracks=n, writer=writer, keep_output=False, progress=True
-            )
+            res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
             writer.finish(res)
         print(f"{name}: {res.summary.n_converged}/{n} converged", file=sys.stderr)
         rows.append((name, res.summary))

@@ -62,12 +62,11 @@ def cmd_run(args):
     out = _out_path(args.out or config.output.path)
     if not Path(out).is_absolute() and args.out is None:
         out = Path.cwd() / out
-    truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
+    world = tanjax.simulate_truth(config)
     with io.ResultsWriter(out, config, n, seed) if writes else contextlib.nullcontext() as writer:
         results = tanjax.run(
             config,
-            truth=truth,
-            terrain_map=terrain_map,
+            world,
             n_tracks=n,
             seed=seed,
             writer=writer,
@@ -107,7 +106,7 @@ def cmd_scenario(args):
 
     config = _load(args)
     out = _out_path(args.out)
-    truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
+    truth, terrain_map = tanjax.simulate_truth(config)
     io.write_truth(out, truth, config.text)
     print(scenario.scenario_summary(truth, terrain_map, config.scenario.sensor_height_m).describe())
     print(f"wrote {out} ({truth.f_b.shape[0]} IMU samples at {1 / float(truth.dt):g} Hz)")

@@ -124,7 +124,7 @@ def results_figures(res, out_dir, stem, fmt="png"):
     figs = [("cep_histogram", plot_cep_histogram(res))]
     figs += [(f"{n}_error", plot_error_envelope(res, i)) for i, n in enumerate(("north", "east", "down"))]
     cfg = config_mod.from_dict(tomllib.loads(res.config_text), source=f"{stem} (stored config)")
-    truth, terrain_map = simulate_truth(cfg, return_map=True)
+    truth, terrain_map = simulate_truth(cfg)
     figs += [
         ("pitch", plot_pitch(truth, cfg.scenario.max_pitch_deg)),
         ("terrain_profile", plot_terrain_profile(truth, terrain_map, cfg.scenario.sensor_height_m)),

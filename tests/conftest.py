@@ -67,4 +67,4 @@ def small_config(small_config_path):
 def small_truth(small_config):
     from tanjax import simulate_truth
 
-    return simulate_truth(small_config, return_map=True)
+    return simulate_truth(small_config)

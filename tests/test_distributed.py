@@ -50,8 +50,7 @@ def test_two_processes_give_the_one_process_results(tmp_path, small_config_path,
     assert f"wrote {out}" in logs[0] and "wrote" not in logs[1]
     assert sorted(x.name for x in tmp_path.iterdir()) == ["r.h5"]
 
-    truth, terrain_map = small_truth
-    ref = tanjax.run(small_config, truth=truth, terrain_map=terrain_map, n_tracks=6)
+    ref = tanjax.run(small_config, small_truth, n_tracks=6)
     got = io.read_results(out)
     for name in engine.TrackOutput._fields:
         np.testing.assert_array_equal(getattr(got, name), getattr(ref.output, name), err_msg=name)

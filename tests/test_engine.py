@@ -13,9 +13,8 @@ from tanjax import engine, io
 from tanjax.config import from_dict
 
 
-def _run(config, truth, **kw):
-    t, m = truth
-    return tanjax.run(config, truth=t, terrain_map=m, **kw)
+def _run(config, world, **kw):
+    return tanjax.run(config, world, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +50,7 @@ def test_results_independent_of_chunking_and_devices(reference, small_config, sm
 def test_progress_advances_with_simulated_time(small_config, small_truth, monkeypatch):
     """The bar moves once per block of every device's slice and ends at the track count."""
     steps = []
-    monkeypatch.setattr(engine._progress, "update", lambda self, n: steps.append(n))
+    monkeypatch.setattr(engine.Progress, "update", lambda self, n: steps.append(n))
     small = small_config.replace(monte_carlo=dataclasses.replace(small_config.monte_carlo, chunk_size=2))
     res = _run(small, small_truth, n_tracks=5, progress=True)  # 2 chunks of 2 x 2, the last one short
     n_blocks = engine.make_schedule(small, *small_truth).n_blocks

@@ -170,10 +170,9 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     the same expressions: tolerance 1e-9 relative to the largest entry."""
     est = moving_estimate(2)
     p = params()
-    const = sensors.gps_constellation()
     r_u = earth.geodetic_to_ecef(est.nav.lat, est.nav.lon, est.nav.h)
     _, gps_meas = jax.jit(sensors.gps_measure)(
-        sensors.init_gps(jax.random.PRNGKey(3), GPS), GPS, jnp.zeros(50), const, r_u, 100.0, 1.0
+        sensors.init_gps(jax.random.PRNGKey(3), GPS), GPS, jnp.zeros(50), r_u, 100.0, 1.0
     )
     fix2 = filt.PositionFix(est.nav.lat + 1e-6, est.nav.lon - 2e-6, jnp.diag(jnp.array([25.0, 16.0])))
     fix3 = filt.PositionFix(fix2.lat, fix2.lon, jnp.eye(3) * 9.0, est.nav.h + 3.0)
@@ -204,8 +203,8 @@ def test_initial_errors_and_feedback_conventions():
     )
     truth = moving_estimate(4).nav
     keys = jax.random.split(jax.random.PRNGKey(5), 4000)
-    init = jax.jit(jax.vmap(filt.init_estimate, (None, 0, None)))
-    est = init(truth, keys, p)
+    init = jax.jit(jax.vmap(filt.init_estimate, (0, None, None)))
+    est = init(keys, truth, p)
 
     @jax.jit
     def errors(nav):
@@ -229,7 +228,7 @@ def test_initial_errors_and_feedback_conventions():
     # of the first-order geodetic offsets, (5 m)^2 / R = 4e-6 m.
     back_err = np.asarray(errors(back))
     assert np.abs(back_err[3:]).max() < 1e-12 and np.abs(back_err[:3]).max() < 1e-5
-    off = jax.tree.map(lambda a: a[0], init(truth, keys, p._replace(draw_initial_errors=jnp.asarray(False))))
+    off = jax.tree.map(lambda a: a[0], init(keys, truth, p._replace(draw_initial_errors=jnp.asarray(False))))
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(off.nav), jax.tree.leaves(truth)))
 
 
@@ -312,10 +311,9 @@ def test_pseudorange_update_ignores_invisible_satellites():
     pseudoranges garbage) equals the update with those satellites removed."""
     est = moving_estimate(8, P=jnp.diag(params().init_sigma ** 2))
     p = params(gate_probability=1.0)
-    const = sensors.gps_constellation()
     r_u = earth.geodetic_to_ecef(est.nav.lat + 2e-6, est.nav.lon, est.nav.h - 4.0)
     z = jnp.asarray(np.random.default_rng(10).normal(size=50))
-    _, m = jax.jit(sensors.gps_measure)(sensors.init_gps(jax.random.PRNGKey(9), GPS), GPS, z, const, r_u, 600.0, 1.0)
+    _, m = jax.jit(sensors.gps_measure)(sensors.init_gps(jax.random.PRNGKey(9), GPS), GPS, z, r_u, 600.0, 1.0)
     vis = np.asarray(m.visible)
     assert 5 <= vis.sum() < vis.size
     garbage = m._replace(

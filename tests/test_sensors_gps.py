@@ -91,7 +91,7 @@ def test_visible_count_over_a_day_at_jacksboro():
     state = init_gps(jax.random.key(0), p)
     times = jnp.arange(0.0, 86_400.0, 60.0)
     z = jnp.zeros(gps_noise_dim(const.n_satellites))
-    meas = jax.jit(jax.vmap(lambda t: gps_measure(state, p, z, const, r_u, t, 1.0)[1]))(times)
+    meas = jax.jit(jax.vmap(lambda t: gps_measure(state, p, z, r_u, t, 1.0)[1]))(times)
     count = np.asarray(meas.visible).sum(axis=1)
     assert count.min() >= 4 and count.max() <= 12
     lat, lon, _ = JACKSBORO
@@ -111,7 +111,7 @@ def test_pseudorange_is_the_light_time_range_in_the_reception_frame():
     r_u = np.asarray(earth.geodetic_to_ecef(*JACKSBORO))
     t = 5000.0
     z = jnp.zeros(gps_noise_dim(const.n_satellites))
-    _, meas = jax.jit(gps_measure)(init_gps(jax.random.key(0), p), p, z, const, jnp.asarray(r_u), t, 1.0)
+    _, meas = jax.jit(gps_measure)(init_gps(jax.random.key(0), p), p, z, jnp.asarray(r_u), t, 1.0)
     for s in range(const.n_satellites):
         sat = lambda tau, s=s: _rz(-OMEGA_E * tau) @ _walker_ecef(t - tau)[s]
         tau = optimize.brentq(lambda tau, sat=sat: C_LIGHT * tau - np.linalg.norm(sat(tau) - r_u), 0.0, 0.2, xtol=1e-16)
@@ -158,10 +158,10 @@ def _run_gps(p, const, keys, r_u, *, n, dt):
         z = noise_block(k_noise, 0, n, dim)
 
         def step(state, x):
-            state, meas = gps_measure(state, p, x[0], const, r_u, x[1], dt)
+            state, meas = gps_measure(state, p, x[0], r_u, x[1], dt)
             return state, (meas, state)
 
-        return jax.lax.scan(step, init_gps(k_init, p, const.n_satellites), (z, dt * jnp.arange(n)))[1]
+        return jax.lax.scan(step, init_gps(k_init, p), (z, dt * jnp.arange(n)))[1]
 
     return jax.vmap(track)(keys)
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tanjax import sensors
-from tanjax.sensors import IMU_TERMS, ImuConfig, corrupt_imu, imu_noise_dim, imu_terms, init_imu_errors, noise_block
+from tanjax.sensors import IMU_TERMS, ImuConfig, imu_measure, imu_noise_dim, imu_terms, init_imu, noise_block
 
 DEG = np.pi / 180.0
 G0 = 9.80665
@@ -34,12 +34,12 @@ def _run_imu(p, keys, f_b, w_ib, *, n, dt, block, terms=IMU_TERMS):
             z = noise_block(k_noise, b * block, block, imu_noise_dim(terms))
 
             def step(e, zk):
-                e, f, w = corrupt_imu(e, p, zk, f_b, w_ib, dt, terms)
-                return e, (f, w)
+                e, m = imu_measure(e, p, zk, f_b, w_ib, dt, terms)
+                return e, (m.f_b, m.w_ib)
 
             return jax.lax.scan(step, errors, z)
 
-        errors, (f, w) = jax.lax.scan(do_block, init_imu_errors(k_init, p), jnp.arange(n // block))
+        errors, (f, w) = jax.lax.scan(do_block, init_imu(k_init, p), jnp.arange(n // block))
         return f.reshape(n, 3), w.reshape(n, 3), errors
 
     return jax.vmap(track)(keys)
@@ -108,11 +108,11 @@ def test_config_errors():
     with pytest.raises(ValueError, match="not both"):
         ImuConfig(arw_deg_per_sqrt_h=0.1, gyro_noise_deg_per_s_per_sqrt_hz=0.01)
     p = _quiet(gyro_rrw_deg_per_h_per_sqrt_h=1.0)
-    e = init_imu_errors(jax.random.key(0), p)
+    e = init_imu(jax.random.key(0), p)
     with pytest.raises(ValueError, match="random_walk"):  # a term that is set but left out
-        corrupt_imu(e, p, jnp.zeros(6), jnp.zeros(3), jnp.zeros(3), 0.01, ("white",))
+        imu_measure(e, p, jnp.zeros(6), jnp.zeros(3), jnp.zeros(3), 0.01, ("white",))
     with pytest.raises(ValueError, match="need z of 12 columns"):
-        corrupt_imu(e, p, jnp.zeros(18), jnp.zeros(3), jnp.zeros(3), 0.01, imu_terms(p))
+        imu_measure(e, p, jnp.zeros(18), jnp.zeros(3), jnp.zeros(3), 0.01, imu_terms(p))
 
 
 def test_terms_follow_the_parameters():
@@ -132,7 +132,7 @@ def test_terms_follow_the_parameters():
 
 @pytest.mark.parametrize("grade", ["paper_low", "industrial_mems"])
 def test_absent_terms_contribute_nothing(grade):
-    # corrupt_imu with the grade's terms against every term, fed the same normals in the
+    # imu_measure with the grade's terms against every term, fed the same normals in the
     # full layout (white 0:6, Gauss-Markov 6:12, random walk 12:18), over 50 samples:
     # the errors agree to the rounding of the skipped quantisation's increment f dt / dt
     # (two roundings, 4.4e-16 relative; 1e-15 allows for the sums) and the states exactly.
@@ -145,10 +145,10 @@ def test_absent_terms_contribute_nothing(grade):
 
     def run(terms, z):
         def step(e, zk):
-            e, f, w = corrupt_imu(e, p, zk, f_b, w_ib, 0.01, terms)
-            return e, (f, w)
+            e, m = imu_measure(e, p, zk, f_b, w_ib, 0.01, terms)
+            return e, (m.f_b, m.w_ib)
 
-        return jax.lax.scan(step, init_imu_errors(jax.random.key(9), p), z)
+        return jax.lax.scan(step, init_imu(jax.random.key(9), p), z)
 
     (e_some, (f_some, w_some)), (e_all, (f_all, w_all)) = run(terms, z[:, take]), run(IMU_TERMS, z)
     np.testing.assert_allclose(f_some, f_all, rtol=1e-15)
@@ -170,10 +170,10 @@ def test_deterministic_terms_match_numpy():
         gyro_misalignment_mrad=3.0,
         gyro_g_sensitivity_deg_per_h_per_g=500.0,
     )
-    e = init_imu_errors(jax.random.key(3), p)
+    e = init_imu(jax.random.key(3), p)
     rng = np.random.default_rng(0)
     f, w = rng.normal(size=3) * 5, rng.normal(size=3) * 0.5
-    _, fm, wm = jax.jit(corrupt_imu)(e, p, jnp.zeros(18), jnp.asarray(f), jnp.asarray(w), 0.01)
+    _, (fm, wm) = jax.jit(imu_measure)(e, p, jnp.zeros(18), jnp.asarray(f), jnp.asarray(w), 0.01)
     a, g, bg = (np.asarray(m) for m in (e.accel_matrix, e.gyro_matrix, e.gyro_g_matrix))
     np.testing.assert_allclose(fm, a @ f + np.asarray(e.accel_bias), rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(wm, g @ w + bg @ f + np.asarray(e.gyro_bias), rtol=1e-14, atol=1e-17)
@@ -184,7 +184,7 @@ def test_turn_on_spread_matches_sigmas():
     # (off-diagonal misalignments) or 36000 (B_g) draws; relative standard error
     # 1 / sqrt(2 n) <= 0.0065, tolerance 4 of it. Means within 4 sigma / sqrt(n).
     p = sensors.imu_grade("industrial_mems")
-    e = jax.jit(jax.vmap(lambda k: init_imu_errors(k, p)))(_keys(1, 4000))
+    e = jax.jit(jax.vmap(lambda k: init_imu(k, p)))(_keys(1, 4000))
     eye = np.eye(3, dtype=bool)
     samples = {
         "accel_bias": (e.accel_bias, p.accel_bias),

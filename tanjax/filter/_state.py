@@ -48,7 +48,7 @@ def feedback(est: Estimate, dx, P) -> Estimate:
     )
 
 
-def init_estimate(true_nav: NavState, key, params) -> Estimate:
+def init_estimate(key, true_nav: NavState, params) -> Estimate:
     """Initial estimate of one track: the truth plus errors drawn from the initial
     1-sigma (when `params.draw_initial_errors`), zero bias and clock estimates, and
     P0 = diag(init_sigma^2).

@@ -1,9 +1,13 @@
 """Sensor error models (paper section 4): IMU, barometer, odometer, GPS pseudoranges.
 
-Every model is written for one track and one sample: `init_*(key, params)` draws the
-track's turn-on constants, and the per-sample function takes the standard-normal draws
-`z` [*_NOISE_DIM] explicitly, advances the error state over the interval dt that ends at
-the sample and returns (state, measurement). Draw z with `noise_block(key, first, n, dim)`
+One interface for every sensor, written for one track and one sample:
+
+    init_<sensor>(key, params) -> <Sensor>State            the track's turn-on constants
+    <sensor>_measure(state, params, z, truth..., dt) -> (state, measurement)
+
+The per-sample function takes the standard-normal draws `z` [*_NOISE_DIM] explicitly,
+advances the error state over the interval dt that ends at the sample and returns the
+new state and the measurement. Draw z with `noise_block(key, first, n, dim)`
 (a counter-based stream: sample k's normals depend on the key and k alone), and a track's
 errors depend on its key alone.
 """
@@ -30,14 +34,15 @@ from tanjax.sensors._imu import (
     IMU_NOISE_DIM,
     IMU_TERMS,
     ImuConfig,
-    ImuErrors,
+    ImuMeasurement,
     ImuParams,
-    corrupt_imu,
+    ImuState,
     imu_bias,
     imu_grade,
+    imu_measure,
     imu_noise_dim,
     imu_terms,
-    init_imu_errors,
+    init_imu,
 )
 from tanjax.sensors._noise import G0, gauss_markov, noise_block
 from tanjax.sensors._odometer import (
@@ -68,25 +73,26 @@ __all__ = [
     "GpsParams",
     "GpsState",
     "ImuConfig",
-    "ImuErrors",
+    "ImuMeasurement",
+    "ImuState",
     "ImuParams",
     "OdometerConfig",
     "OdometerParams",
     "OdometerState",
     "baro_measure",
     "clock_transition",
-    "corrupt_imu",
     "gauss_markov",
     "gps_constellation",
     "gps_measure",
     "gps_noise_dim",
     "imu_bias",
+    "imu_measure",
     "imu_grade",
     "imu_noise_dim",
     "imu_terms",
     "init_baro",
     "init_gps",
-    "init_imu_errors",
+    "init_imu",
     "init_odometer",
     "noise_block",
     "odometer_measure",

@@ -58,12 +58,12 @@ class BaroConfig:
 
     def params(self) -> BaroParams:
         return BaroParams(
-            float(self.bias_sigma_m),
-            float(self.scale_factor_sigma),
-            float(self.atmospheric_sigma_m),
-            float(self.atmospheric_tau_s),
-            float(self.delay_tau_s),
-            float(self.noise_sigma_m),
+            bias_sigma=float(self.bias_sigma_m),
+            scale_factor_sigma=float(self.scale_factor_sigma),
+            atmospheric_sigma=float(self.atmospheric_sigma_m),
+            atmospheric_tau=float(self.atmospheric_tau_s),
+            delay_tau=float(self.delay_tau_s),
+            noise_sigma=float(self.noise_sigma_m),
         )
 
 
@@ -79,26 +79,26 @@ class BaroState(NamedTuple):
     started: jax.Array
 
 
-def init_baro(key, p: BaroParams) -> BaroState:
+def init_baro(key, params: BaroParams) -> BaroState:
     """Draw a track's bias, scale factor and (stationary) atmospheric error."""
     z = jax.random.normal(key, (3,))
     return BaroState(
-        atmospheric=p.atmospheric_sigma * z[0],
+        atmospheric=params.atmospheric_sigma * z[0],
         delay_error=jnp.zeros(()),
-        bias=p.bias_sigma * z[1],
-        scale_factor=p.scale_factor_sigma * z[2],
+        bias=params.bias_sigma * z[1],
+        scale_factor=params.scale_factor_sigma * z[2],
         h_prev=jnp.zeros(()),
         started=jnp.zeros((), dtype=bool),
     )
 
 
-def baro_measure(state: BaroState, p: BaroParams, z, h_true, dt):
+def baro_measure(state: BaroState, params: BaroParams, z, h_true, dt):
     """Advance the errors over the dt since the last sample and read h_true: -> (state, h_meas)."""
     rate = jnp.where(state.started, (h_true - state.h_prev) / dt, 0.0)
-    phi = jnp.exp(-jnp.asarray(dt, float) / p.delay_tau)
-    delay_error = phi * state.delay_error - p.delay_tau * rate * (1.0 - phi)
-    atmospheric = gauss_markov(state.atmospheric, z[0], p.atmospheric_sigma, p.atmospheric_tau, dt)
-    h_meas = h_true + atmospheric + delay_error + state.bias + state.scale_factor * h_true + p.noise_sigma * z[1]
+    phi = jnp.exp(-jnp.asarray(dt, float) / params.delay_tau)
+    delay_error = phi * state.delay_error - params.delay_tau * rate * (1.0 - phi)
+    atmospheric = gauss_markov(state.atmospheric, z[0], params.atmospheric_sigma, params.atmospheric_tau, dt)
+    h_meas = h_true + atmospheric + delay_error + state.bias + state.scale_factor * h_true + params.noise_sigma * z[1]
     state = state._replace(
         atmospheric=atmospheric, delay_error=delay_error, h_prev=jnp.asarray(h_true, float), started=jnp.ones((), bool)
     )

@@ -106,7 +106,8 @@ def satellite_positions(const: Constellation, t):
 class GpsParams(NamedTuple):
     """GPS error parameters (SI): elevation mask (rad), code noise (m), lumped range-error
     Gauss-Markov sigma (m) and tau (s), initial clock-bias sigma (m), clock-drift
-    Gauss-Markov sigma (m/s) and tau (s), clock phase random-walk PSD (m^2/s)."""
+    Gauss-Markov sigma (m/s) and tau (s), clock phase random-walk PSD (m^2/s), and the
+    satellites."""
 
     elevation_mask: float
     noise_sigma: float
@@ -116,6 +117,7 @@ class GpsParams(NamedTuple):
     clock_drift_sigma: float
     clock_drift_tau: float
     clock_phase_psd: float
+    constellation: Constellation
 
 
 @dataclass(frozen=True)
@@ -139,14 +141,15 @@ class GpsConfig:
 
     def params(self) -> GpsParams:
         return GpsParams(
-            float(self.elevation_mask_deg * DEG),
-            float(self.noise_sigma_m),
-            float(self.range_error_sigma_m),
-            float(self.range_error_tau_s),
-            float(self.clock_bias_sigma_m),
-            float(self.clock_drift_sigma_m_per_s),
-            float(self.clock_drift_tau_s),
-            float(self.clock_phase_psd_m2_per_s),
+            elevation_mask=float(self.elevation_mask_deg * DEG),
+            noise_sigma=float(self.noise_sigma_m),
+            range_error_sigma=float(self.range_error_sigma_m),
+            range_error_tau=float(self.range_error_tau_s),
+            clock_bias_sigma=float(self.clock_bias_sigma_m),
+            clock_drift_sigma=float(self.clock_drift_sigma_m_per_s),
+            clock_drift_tau=float(self.clock_drift_tau_s),
+            clock_phase_psd=float(self.clock_phase_psd_m2_per_s),
+            constellation=self.constellation(),
         )
 
     def constellation(self) -> Constellation:
@@ -175,12 +178,12 @@ class GpsMeasurement(NamedTuple):
     visible: jax.Array
 
 
-def init_gps(key, p: GpsParams, n_satellites=N_SATELLITES) -> GpsState:
+def init_gps(key, params: GpsParams) -> GpsState:
     """Draw the initial clock (bias sigma, stationary drift) and stationary range errors."""
-    z = jax.random.normal(key, (2 + n_satellites,))
+    z = jax.random.normal(key, (2 + params.constellation.n_satellites,))
     return GpsState(
-        clock=jnp.stack([p.clock_bias_sigma * z[0], p.clock_drift_sigma * z[1]]),
-        range_error=p.range_error_sigma * z[2:],
+        clock=jnp.stack([params.clock_bias_sigma * z[0], params.clock_drift_sigma * z[1]]),
+        range_error=params.range_error_sigma * z[2:],
     )
 
 
@@ -197,7 +200,7 @@ def _g(x):
     return jnp.where(small, x**3 * jnp.polyval(jnp.array(_G_SERIES), x), closed)
 
 
-def clock_transition(p: GpsParams, dt):
+def clock_transition(params: GpsParams, dt):
     """Exact discrete receiver-clock model over dt: (Phi [2, 2], Q [2, 2]).
 
     With x = dt / tau_c, phi = e^-x and sigma_d^2 = q_d tau_c / 2:
@@ -205,20 +208,20 @@ def clock_transition(p: GpsParams, dt):
     Q11 = 2 sigma_d^2 tau_c^2 (x - 2 (1 - phi) + (1 - phi^2) / 2) + q_b dt,
     Q12 = sigma_d^2 tau_c (1 - phi)^2,   Q22 = sigma_d^2 (1 - phi^2).
     """
-    tau = p.clock_drift_tau
+    tau = params.clock_drift_tau
     x = jnp.asarray(dt, float) / tau
     one_minus_phi = -jnp.expm1(-x)
-    s2 = p.clock_drift_sigma**2
-    q11 = 2.0 * s2 * tau**2 * _g(x) + p.clock_phase_psd * dt
+    s2 = params.clock_drift_sigma**2
+    q11 = 2.0 * s2 * tau**2 * _g(x) + params.clock_phase_psd * dt
     q12 = s2 * tau * one_minus_phi**2
     q22 = -s2 * jnp.expm1(-2.0 * x)
     phi = jnp.array([[1.0, tau * one_minus_phi], [0.0, 1.0 - one_minus_phi]])
     return phi, jnp.stack([jnp.stack([q11, q12]), jnp.stack([q12, q22])])
 
 
-def _clock_step(clock, p, z, dt):
+def _clock_step(clock, params, z, dt):
     """x <- Phi x + L z with L the Cholesky factor of Q."""
-    phi, q = clock_transition(p, dt)
+    phi, q = clock_transition(params, dt)
     l11 = jnp.sqrt(q[0, 0])
     l21 = jnp.where(l11 > 0, q[0, 1] / jnp.where(l11 > 0, l11, 1.0), 0.0)
     l22 = jnp.sqrt(jnp.maximum(q[1, 1] - l21**2, 0.0))
@@ -241,17 +244,18 @@ def _transmit_positions(const, t, r_user):
     return sat, rho
 
 
-def gps_measure(state: GpsState, p: GpsParams, z, const: Constellation, r_user_ecef, t, dt):
+def gps_measure(state: GpsState, params: GpsParams, z, r_user_ecef, t, dt):
     """Advance the clock and range errors over dt and form the pseudoranges at t.
 
     z [gps_noise_dim(S)]; r_user_ecef [3] the true receiver position. -> (state, GpsMeasurement).
     """
+    const = params.constellation
     s = const.n_satellites
-    clock = _clock_step(state.clock, p, z, dt)
-    range_error = gauss_markov(state.range_error, z[2 : 2 + s], p.range_error_sigma, p.range_error_tau, dt)
+    clock = _clock_step(state.clock, params, z, dt)
+    range_error = gauss_markov(state.range_error, z[2 : 2 + s], params.range_error_sigma, params.range_error_tau, dt)
     sat, rho = _transmit_positions(const, t, r_user_ecef)
-    pseudorange = rho + clock[0] + range_error + p.noise_sigma * z[2 + s : 2 + 2 * s]
+    pseudorange = rho + clock[0] + range_error + params.noise_sigma * z[2 + s : 2 + 2 * s]
     lat, lon, _ = earth.ecef_to_geodetic(r_user_ecef)
     up = jnp.stack([jnp.cos(lat) * jnp.cos(lon), jnp.cos(lat) * jnp.sin(lon), jnp.sin(lat)])
-    visible = dot3(sat - r_user_ecef, up) >= rho * jnp.sin(p.elevation_mask)
+    visible = dot3(sat - r_user_ecef, up) >= rho * jnp.sin(params.elevation_mask)
     return GpsState(clock, range_error), GpsMeasurement(pseudorange, sat, visible)

@@ -13,7 +13,7 @@ db/dt = -b / tau + w, discretised exactly (`gauss_markov`); n: white noise with
 velocity / angle random walk N, whose mean over dt has standard deviation N / sqrt(dt).
 Optional quantisation rounds the increments f~ dt, w~ dt to a quantum and carries the
 remainder to the next sample (as an increment-output IMU does: no error accumulates).
-All the constant matrices are drawn once per track by `init_imu_errors`.
+All the constant matrices are drawn once per track by `init_imu`.
 
 Named grades (`IMU_GRADES`, per-axis 1-sigma values; "assumed" marks what the source does
 not give, chosen as a plausible value for the class):
@@ -55,7 +55,7 @@ from tanjax.rotations import matvec3
 from tanjax.sensors._noise import DEG, G0, gauss_markov
 
 IMU_TERMS = ("white", "gauss_markov", "random_walk", "matrices", "g_sensitivity", "quantization")
-"""The error terms of `corrupt_imu`: white noise (VRW, ARW), Gauss-Markov biases, bias
+"""The error terms of `imu_measure`: white noise (VRW, ARW), Gauss-Markov biases, bias
 random walks, scale-factor and misalignment matrices, g-sensitivity, quantisation.
 The first three are driven by z, six columns each (accel 0:3, gyro 3:6), laid out in
 this order over the terms present: see `imu_terms`, `imu_noise_dim`."""
@@ -248,18 +248,18 @@ _TERM_PARAMS = {
 }
 
 
-def imu_terms(p: ImuParams) -> tuple:
-    """The terms of IMU_TERMS that p's (Python float) parameters make nonzero, in order.
+def imu_terms(params: ImuParams) -> tuple:
+    """The terms of IMU_TERMS that params' (Python float) parameters make nonzero, in order.
 
-    An absent term contributes exactly zero, so `corrupt_imu` with these terms has the law
+    An absent term contributes exactly zero, so `imu_measure` with these terms has the law
     of the full model with fewer normals to draw and fewer operations per sample: the
     engine fixes them statically per config (`Schedule.imu_terms`).
     """
-    return ("white",) + tuple(t for t, names in _TERM_PARAMS.items() if any(getattr(p, f) for f in names))
+    return ("white",) + tuple(t for t, names in _TERM_PARAMS.items() if any(getattr(params, f) for f in names))
 
 
 def imu_noise_dim(terms=IMU_TERMS):
-    """Columns of z that `corrupt_imu` needs for `terms`: 6 per noise-driven term."""
+    """Columns of z that `imu_measure` needs for `terms`: 6 per noise-driven term."""
     return 6 * sum(t in terms for t in _NOISE_TERMS)
 
 
@@ -268,13 +268,20 @@ def imu_grade(name) -> ImuParams:
     return ImuConfig(grade=name).params()
 
 
-class ImuErrors(NamedTuple):
+class ImuMeasurement(NamedTuple):
+    """One IMU sample as measured: specific force f_b (m/s^2) and angular rate w_ib (rad/s) [3]."""
+
+    f_b: jax.Array
+    w_ib: jax.Array
+
+
+class ImuState(NamedTuple):
     """Per-track IMU error state.
 
     accel_bias, gyro_bias [3]: turn-on bias (plus its random walk); accel_gm, gyro_gm [3]:
     Gauss-Markov biases; accel_matrix, gyro_matrix [3,3]: I + S + M; gyro_g_matrix [3,3]: B_g;
     accel_residual (m/s), gyro_residual (rad) [3]: quantisation remainders carried forward.
-    After `corrupt_imu` the biases are those of the sample it returned.
+    After `imu_measure` the biases are those of the sample it returned.
     """
 
     accel_bias: jax.Array
@@ -297,17 +304,17 @@ def _sensor_matrix(scale_factor, misalignment):
     return jnp.eye(3) + jnp.diag(scale_factor) + m
 
 
-def init_imu_errors(key, p: ImuParams) -> ImuErrors:
+def init_imu(key, params: ImuParams) -> ImuState:
     """Draw a track's turn-on errors; the Gauss-Markov biases start in their stationary law."""
     z = jax.random.normal(key, (39,))
-    return ImuErrors(
-        accel_bias=p.accel_bias * z[0:3],
-        gyro_bias=p.gyro_bias * z[3:6],
-        accel_gm=p.accel_gm_sigma * z[6:9],
-        gyro_gm=p.gyro_gm_sigma * z[9:12],
-        accel_matrix=_sensor_matrix(p.accel_scale_factor * z[12:15], p.accel_misalignment * z[18:24]),
-        gyro_matrix=_sensor_matrix(p.gyro_scale_factor * z[15:18], p.gyro_misalignment * z[24:30]),
-        gyro_g_matrix=p.gyro_g_sensitivity * z[30:39].reshape(3, 3),
+    return ImuState(
+        accel_bias=params.accel_bias * z[0:3],
+        gyro_bias=params.gyro_bias * z[3:6],
+        accel_gm=params.accel_gm_sigma * z[6:9],
+        gyro_gm=params.gyro_gm_sigma * z[9:12],
+        accel_matrix=_sensor_matrix(params.accel_scale_factor * z[12:15], params.accel_misalignment * z[18:24]),
+        gyro_matrix=_sensor_matrix(params.gyro_scale_factor * z[15:18], params.gyro_misalignment * z[24:30]),
+        gyro_g_matrix=params.gyro_g_sensitivity * z[30:39].reshape(3, 3),
         accel_residual=jnp.zeros(3),
         gyro_residual=jnp.zeros(3),
     )
@@ -322,45 +329,45 @@ def _quantize(rate, residual, quantum, dt):
     return out / dt, increment - out
 
 
-def corrupt_imu(errors: ImuErrors, p: ImuParams, z, f_b, w_ib, dt, terms=IMU_TERMS):
-    """One IMU sample: true (f_b, w_ib) [3] -> (errors, f_meas, w_meas), with only the error
+def imu_measure(state: ImuState, params: ImuParams, z, f_b, w_ib, dt, terms=IMU_TERMS):
+    """One IMU sample: true (f_b, w_ib) [3] -> (state, ImuMeasurement), with only the error
     terms in `terms` (`imu_terms`; the others are taken as zero).
 
     z: [imu_noise_dim(terms)] standard normals, six per noise-driven term present, in the
     order of IMU_TERMS (accel 0:3, gyro 3:6 of each).
     """
     if z.shape[-1] != imu_noise_dim(terms):
-        raise ValueError(f"corrupt_imu: terms {terms} need z of {imu_noise_dim(terms)} columns, got {z.shape[-1]}")
+        raise ValueError(f"imu_measure: terms {terms} need z of {imu_noise_dim(terms)} columns, got {z.shape[-1]}")
     for t, names in _TERM_PARAMS.items():
-        if t not in terms and any(isinstance(v, (int, float)) and v != 0 for v in (getattr(p, f) for f in names)):
-            raise ValueError(f"corrupt_imu: the parameters set a {t} term, but terms {terms} leave it out")
+        if t not in terms and any(isinstance(v, (int, float)) and v != 0 for v in (getattr(params, f) for f in names)):
+            raise ValueError(f"imu_measure: the parameters set a {t} term, but terms {terms} leave it out")
     start = {t: 6 * i for i, t in enumerate(t for t in _NOISE_TERMS if t in terms)}
     noise = {t: (z[i : i + 3], z[i + 3 : i + 6]) for t, i in start.items()}  # accel, gyro
     sqrt_dt = jnp.sqrt(dt)
     f, w = f_b, w_ib
     if "matrices" in terms:
-        f, w = matvec3(errors.accel_matrix, f_b), matvec3(errors.gyro_matrix, w_ib)
+        f, w = matvec3(state.accel_matrix, f_b), matvec3(state.gyro_matrix, w_ib)
     if "g_sensitivity" in terms:
-        w = w + matvec3(errors.gyro_g_matrix, f_b)
-    accel_bias, gyro_bias = errors.accel_bias, errors.gyro_bias
+        w = w + matvec3(state.gyro_g_matrix, f_b)
+    accel_bias, gyro_bias = state.accel_bias, state.gyro_bias
     if "random_walk" in terms:
         z_a, z_g = noise["random_walk"]
-        accel_bias = accel_bias + p.accel_rrw * sqrt_dt * z_a
-        gyro_bias = gyro_bias + p.gyro_rrw * sqrt_dt * z_g
+        accel_bias = accel_bias + params.accel_rrw * sqrt_dt * z_a
+        gyro_bias = gyro_bias + params.gyro_rrw * sqrt_dt * z_g
     f, w = f + accel_bias, w + gyro_bias
-    accel_gm, gyro_gm = errors.accel_gm, errors.gyro_gm
+    accel_gm, gyro_gm = state.accel_gm, state.gyro_gm
     if "gauss_markov" in terms:
         z_a, z_g = noise["gauss_markov"]
-        accel_gm = gauss_markov(accel_gm, z_a, p.accel_gm_sigma, p.accel_gm_tau, dt)
-        gyro_gm = gauss_markov(gyro_gm, z_g, p.gyro_gm_sigma, p.gyro_gm_tau, dt)
+        accel_gm = gauss_markov(accel_gm, z_a, params.accel_gm_sigma, params.accel_gm_tau, dt)
+        gyro_gm = gauss_markov(gyro_gm, z_g, params.gyro_gm_sigma, params.gyro_gm_tau, dt)
         f, w = f + accel_gm, w + gyro_gm
     z_a, z_g = noise["white"]
-    f, w = f + (p.vrw / sqrt_dt) * z_a, w + (p.arw / sqrt_dt) * z_g
-    accel_residual, gyro_residual = errors.accel_residual, errors.gyro_residual
+    f, w = f + (params.vrw / sqrt_dt) * z_a, w + (params.arw / sqrt_dt) * z_g
+    accel_residual, gyro_residual = state.accel_residual, state.gyro_residual
     if "quantization" in terms:
-        f, accel_residual = _quantize(f, accel_residual, p.accel_quantum, dt)
-        w, gyro_residual = _quantize(w, gyro_residual, p.gyro_quantum, dt)
-    errors = errors._replace(
+        f, accel_residual = _quantize(f, accel_residual, params.accel_quantum, dt)
+        w, gyro_residual = _quantize(w, gyro_residual, params.gyro_quantum, dt)
+    state = state._replace(
         accel_bias=accel_bias,
         gyro_bias=gyro_bias,
         accel_gm=accel_gm,
@@ -368,12 +375,12 @@ def corrupt_imu(errors: ImuErrors, p: ImuParams, z, f_b, w_ib, dt, terms=IMU_TER
         accel_residual=accel_residual,
         gyro_residual=gyro_residual,
     )
-    return errors, f, w
+    return state, ImuMeasurement(f, w)
 
 
-def imu_bias(errors: ImuErrors):
+def imu_bias(state: ImuState):
     """The additive (accel, gyro) bias [3] of the current sample: turn-on + Gauss-Markov.
 
     This is what the filter's bias states estimate (estimate minus this = bias error).
     """
-    return errors.accel_bias + errors.accel_gm, errors.gyro_bias + errors.gyro_gm
+    return state.accel_bias + state.accel_gm, state.gyro_bias + state.gyro_gm

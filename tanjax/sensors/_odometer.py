@@ -40,7 +40,11 @@ class OdometerConfig:
     quantum_m: float = field(default=0.0, metadata={"min": 0.0, "doc": "distance per pulse (0: none)"})
 
     def params(self) -> OdometerParams:
-        return OdometerParams(float(self.noise_sigma_m_per_s), float(self.scale_factor_sigma), float(self.quantum_m))
+        return OdometerParams(
+            noise_sigma=float(self.noise_sigma_m_per_s),
+            scale_factor_sigma=float(self.scale_factor_sigma),
+            quantum=float(self.quantum_m),
+        )
 
 
 class OdometerState(NamedTuple):
@@ -50,18 +54,18 @@ class OdometerState(NamedTuple):
     remainder: jax.Array
 
 
-def init_odometer(key, p: OdometerParams) -> OdometerState:
+def init_odometer(key, params: OdometerParams) -> OdometerState:
     """Draw a track's scale-factor error."""
-    return OdometerState(p.scale_factor_sigma * jax.random.normal(key, ()), jnp.zeros(()))
+    return OdometerState(params.scale_factor_sigma * jax.random.normal(key, ()), jnp.zeros(()))
 
 
-def odometer_measure(state: OdometerState, p: OdometerParams, z, speed_true, dt):
+def odometer_measure(state: OdometerState, params: OdometerParams, z, speed_true, dt):
     """One speed sample over the interval dt: -> (state, speed_meas)."""
     speed = (1.0 + state.scale_factor) * speed_true
-    on = p.quantum > 0
-    q = jnp.where(on, p.quantum, 1.0)
+    on = params.quantum > 0
+    q = jnp.where(on, params.quantum, 1.0)
     counts = speed * dt / q + state.remainder
     pulses = jnp.floor(counts)
     speed = jnp.where(on, pulses * q / dt, speed)
     remainder = jnp.where(on, counts - pulses, 0.0)
-    return state._replace(remainder=remainder), speed + p.noise_sigma * z[0]
+    return state._replace(remainder=remainder), speed + params.noise_sigma * z[0]

@@ -1,0 +1,147 @@
+"""The public run: the world once (map and truth), the programs, chunks of tracks, and the
+per-chunk statistics and results (`Recorder`, shared with the sweep)."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tanjax import filter as filt
+from tanjax import metrics
+from tanjax.config import Config, ConfigError
+from tanjax.engine._dispatch import Programs, Progress, TrackOutput, chunks, programs
+from tanjax.engine._schedule import (
+    Schedule,
+    Shared,
+    fix_times,
+    make_schedule,
+    output_times,
+    shared_inputs,
+    stats_window,
+)
+from tanjax.engine._step import Params
+
+
+class World(NamedTuple):
+    """What every track of a run shares: the truth trajectory (+ errorless IMU) and the map."""
+
+    truth: object  # scenario.Truth
+    terrain_map: object  # terrain.TerrainMap
+
+
+class Results(NamedTuple):
+    """A finished run: time series (None when streamed to a file only) and the summary."""
+
+    time_s: np.ndarray  # [K]
+    output: TrackOutput | None  # [N, ...] arrays
+    fix_time_s: np.ndarray  # [B]
+    stats: metrics.TrackStats
+    summary: metrics.Summary
+    config: Config
+    seed: int
+    n_tracks: int
+
+
+def load_map(config: Config):
+    """The config's terrain map; its errors name the config file, as config errors do."""
+    from tanjax.terrain import TerrainError, load_terrain
+
+    try:
+        return load_terrain(config.terrain, base_dir=config.base_dir)
+    except TerrainError as e:
+        raise ConfigError(f"{config.source}: {e}") from None
+
+
+def simulate_truth(config: Config, terrain_map=None) -> World:
+    """The config's map (loaded unless given) and the truth trajectory + errorless IMU on it
+    (computed once, shared by all tracks)."""
+    from tanjax.scenario import ScenarioError, build_truth
+
+    terrain_map = load_map(config) if terrain_map is None else terrain_map
+    try:
+        truth = build_truth(config.scenario, terrain_map)
+    except ScenarioError as e:
+        raise ConfigError(f"{config.source}: {e}") from None
+    return World(truth, terrain_map)
+
+
+def build_params(config: Config, terrain_map) -> Params:
+    """SI model parameters from a validated config."""
+    imu = config.imu.params()
+    baro = config.baro.params()
+    odometer = config.odometer.params()
+    gps = config.gps.params()
+    return Params(
+        imu=imu,
+        baro=baro,
+        odometer=odometer,
+        gps=gps,
+        filter=filt.filter_params(config.filter, imu, baro, odometer, gps),
+        terrain=terrain_map,
+        sensor_height_m=jnp.asarray(config.scenario.sensor_height_m, dtype=jnp.float64),
+    )
+
+
+def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Params]:
+    """The programs and their inputs for one config: (Programs, Shared, Params)."""
+    schedule = make_schedule(config, world.truth, world.terrain_map)
+    progs = programs(schedule, config.tercom.params())
+    return progs, shared_inputs(config, world.truth, schedule), build_params(config, world.terrain_map)
+
+
+class Recorder:
+    """One run's chunks as they arrive: per-chunk track statistics, the results writer (if
+    any, see `tanjax.io.ResultsWriter`) and, with `keep_output`, the time series; then the
+    `Results`."""
+
+    def __init__(self, config: Config, schedule: Schedule, n_tracks, seed, writer=None, keep_output=True):
+        self.config, self.n_tracks, self.seed = config, n_tracks, seed
+        self.time_s, self.fix_time_s = output_times(schedule), fix_times(schedule)
+        self.window = stats_window(config, schedule)
+        self.writer, self.keep_output = writer, keep_output
+        self._stats, self._parts = [], []
+
+    def add(self, start, out: TrackOutput):
+        oc = self.config.output
+        st = metrics.track_stats(out.pos_err, self.time_s, self.window, oc.divergence_m, oc.convergence_window_s)
+        self._stats.append(st)
+        if self.writer is not None:
+            self.writer.write_chunk(start, out, st)
+        if self.keep_output:
+            self._parts.append(out)
+
+    def results(self) -> Results:
+        stats = metrics.concatenate(self._stats)
+        output = jax.tree.map(lambda *a: np.concatenate(a), *self._parts) if self.keep_output else None
+        summary = metrics.summarize(stats, self.window)
+        return Results(self.time_s, output, self.fix_time_s, stats, summary, self.config, self.seed, self.n_tracks)
+
+
+def run(
+    config: Config,
+    world: World | None = None,
+    n_tracks=None,
+    seed=None,
+    writer=None,
+    keep_output=True,
+    progress=False,
+    devices=None,
+) -> Results:
+    """Run a Monte Carlo study: the world once, then chunks of tracks over the devices
+    (`chunks`).
+
+    `writer` (see `tanjax.io.ResultsWriter`) receives each chunk as it finishes, so a run
+    to a file never holds all tracks' time series; `keep_output=False` drops them here.
+    The progress bar counts tracks, advancing as each block of simulated time finishes.
+    """
+    n_tracks = config.monte_carlo.n_tracks if n_tracks is None else n_tracks
+    seed = config.monte_carlo.seed if seed is None else seed
+    world = simulate_truth(config) if world is None else world
+    progs, shared, params = compile_tracks(config, world)
+    recorder = Recorder(config, progs.schedule, n_tracks, seed, writer, keep_output)
+    chunk_size = config.monte_carlo.chunk_size
+    with Progress(n_tracks, progress) as bar:
+        for start, _, out in chunks(progs, shared, params, n_tracks, seed, chunk_size, devices, bar.update):
+            recorder.add(start, out)
+    return recorder.results()
