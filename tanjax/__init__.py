@@ -2,7 +2,7 @@
 
 import os
 
-# Both CPU cores as two JAX devices, so the engine shards tracks over them (DESIGN.md).
+# Both CPU cores as two JAX devices, so the engine shards tracks over them (docs/architecture.md, "Dispatch").
 # An explicit device count in XLA_FLAGS wins; accelerators are unaffected.
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (

@@ -3,7 +3,7 @@
 
 Every file is written under a hidden temporary name in its target directory and renamed
 onto its final name only once complete, so a crash or Ctrl-C never leaves a file that
-looks finished. The layout is in DESIGN.md ("File formats").
+looks finished. The layout is in docs/architecture.md ("File formats").
 """
 
 import contextlib

@@ -2,10 +2,9 @@
 
 The truth is level driving at constant speed with a prescribed yaw-rate profile (straight
 legs and turns), its errorless IMU solved from the mechanization itself
-(`tanjax.scenario.errorless_imu`), so `ins.step` reproduces it to round-off. A track runs
-the sensor models of `tanjax.sensors`, the strapdown INS compensated with the filter's
-bias estimates, and `predict` + updates once per filter epoch: the loop the engine runs,
-cut down to what the filter tests need.
+(`tanjax.scenario.errorless_imu`), so `ins.step` reproduces it to round-off. A track is
+the engine's own `engine.epoch_step` (sensor models, compensated strapdown, predict, the
+aids) once per filter epoch, plus a test-only aid: a position fix from the truth.
 """
 
 from functools import lru_cache, partial
@@ -15,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tanjax import earth, ins, sensors
+from tanjax import earth, engine, ins, sensors, tan
 from tanjax import filter as filt
-from tanjax.rotations import dcm_from_euler, mat3, rotvec_log
+from tanjax.rotations import dcm_from_euler
 from tanjax.scenario import errorless_imu
 
 LAT0, LON0, H0 = 0.6, 0.2, 300.0  # rad, rad, m
@@ -91,90 +90,93 @@ class Record(NamedTuple):
     P_asym: jax.Array  # [K] max |P - P^T|
 
 
-def _track(key, traj: Trajectory, fp, sp: Sensors, const, aids: Aids, imu_per_epoch, spd):
+_FIX_STREAM = 1000  # fold_in index of the test-only position fix noise (beyond the engine's streams)
+_TERCOM = tan.TercomConfig().params()  # the profile is carried but never sampled (terrain off)
+
+
+def _epoch_inputs(traj: Trajectory, aids: Aids, imu_per_epoch):
+    """The engine's EpochInputs [K] of a trajectory, with the aids' masks every epoch."""
     n_epochs = traj.imu.shape[0] // imu_per_epoch
-    dt, dt_e = traj.dt, traj.dt * imu_per_epoch
-    k_est, k_imu0, k_baro0, k_odo0, k_gps0, k_imu, k_baro, k_odo, k_gps, k_fix = jax.random.split(key, 10)
-    nav0 = jax.tree.map(lambda a: a[0], traj.nav)
-    est = filt.init_estimate(nav0, k_est, fp)
-    sens = (
-        sensors.init_imu_errors(k_imu0, sp.imu),
-        sensors.init_baro(k_baro0, sp.baro),
-        sensors.init_odometer(k_odo0, sp.odometer),
-        sensors.init_gps(k_gps0, sp.gps, const.n_satellites),
-    )
-    imu = traj.imu.reshape(n_epochs, imu_per_epoch, 6)
     truth = jax.tree.map(lambda a: a[imu_per_epoch::imu_per_epoch], traj.nav)
-    n_gps = sensors.gps_noise_dim(const.n_satellites)
+    every = lambda on: jnp.broadcast_to(on, (n_epochs,))
+    return engine.EpochInputs(
+        epoch=jnp.arange(n_epochs),
+        t=(jnp.arange(n_epochs) + 1) * traj.dt * imu_per_epoch,
+        truth=engine.TruthSample(lat=truth.lat, lon=truth.lon, h=truth.h, v_ned=truth.v_ned),
+        imu=traj.imu[: n_epochs * imu_per_epoch].reshape(n_epochs, imu_per_epoch, 6),
+        aids=engine.AidMasks(
+            odometer=every(aids.odometer),
+            baro=every(aids.baro),
+            gps=every(aids.gps),
+            nonholonomic=every(aids.nonholonomic),
+            terrain_sample=every(False),
+        ),
+    ), truth.C_bn
 
-    def _imu_step(carry, xs):
-        nav, err, f_sum, w_sum, ba, bg = carry
-        z, sample = xs
-        err, f, w = sensors.corrupt_imu(err, sp.imu, z, sample[:3], sample[3:], dt)
-        f, w = f - ba, w - bg
-        return (ins.step(nav, f, w, dt), err, f_sum + f, w_sum + w, ba, bg), None
 
-    def _epoch(carry, xs):
-        est, (imu_err, baro, odo, gps) = carry
-        e, samples, tr = xs
-        z = jax.random.normal(jax.random.fold_in(k_imu, e), (imu_per_epoch, sensors.IMU_NOISE_DIM))
-        zero = jnp.zeros(3)
-        (nav, imu_err, f_sum, w_sum, _, _), _ = jax.lax.scan(
-            _imu_step, (est.nav, imu_err, zero, zero, est.accel_bias, est.gyro_bias), (z, samples)
-        )
-        est = filt.predict(est._replace(nav=nav), f_sum / imu_per_epoch, w_sum / imu_per_epoch, dt_e, fp)
-        z = jax.random.normal(jax.random.fold_in(k_baro, e), (sensors.BARO_NOISE_DIM,))
-        baro, h_baro = sensors.baro_measure(baro, sp.baro, z, tr.h, dt_e)
-        est, _ = filt.update_baro(est, h_baro, fp, aids.baro)
-        z = jax.random.normal(jax.random.fold_in(k_odo, e), (sensors.ODOMETER_NOISE_DIM,))
-        odo, speed = sensors.odometer_measure(odo, sp.odometer, z, jnp.linalg.norm(tr.v_ned), dt_e)
-        est, _ = filt.update_odometer(est, speed, fp, aids.odometer)
-        est, _ = filt.update_nonholonomic(est, fp, aids.nonholonomic)
-        z = jax.random.normal(jax.random.fold_in(k_gps, e), (n_gps,))
-        r_u = earth.geodetic_to_ecef(tr.lat, tr.lon, tr.h)
-        gps, meas = sensors.gps_measure(gps, sp.gps, z, const, r_u, (e + 1) * dt_e, dt_e)
-        est, _ = filt.update_pseudoranges(est, meas, fp, aids.gps)
+def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engine.EpochShape, spd):
+    keys = engine.noise_keys(key)
+    k_fix = jax.random.fold_in(key, _FIX_STREAM)
+    nav0 = jax.tree.map(lambda a: a[0], traj.nav)
+    state = engine.init_track(keys, nav0, params, _TERCOM)
+    inputs, C_true = _epoch_inputs(traj, aids, shape.imu_per_epoch)
+
+    def _epoch(state, xs):
+        inputs, C = xs
+        state = engine.epoch_step(state, inputs, keys, params, shape)  # the engine's own epoch
+        tr, e = inputs.truth, inputs.epoch
         dn = aids.fix_sigma * jax.random.normal(jax.random.fold_in(k_fix, e), (3,))
         lat, lon, h = earth.ned_offset_to_geodetic(tr.lat, tr.lon, tr.h, dn)
         fix = filt.PositionFix(lat, lon, aids.fix_sigma**2 * jnp.eye(3), h)
         fix_now = (aids.fix_every > 0) & ((e + 1) % jnp.maximum(aids.fix_every, 1) == 0)
-        est, _ = filt.update_position_fix(est, fix, fp, fix_now)
-        ba, bg = sensors.imu_bias(imu_err)
-        pos_err = earth.geodetic_to_ned_offset(tr.lat, tr.lon, tr.h, est.nav.lat, est.nav.lon, est.nav.h)
-        vel_err = est.nav.v_ned - tr.v_ned
+        est, _ = filt.update_position_fix(state.estimate, fix, params.filter, fix_now)
+        state = state._replace(estimate=est)
+        errors = engine.epoch_record(est, tr, C)
+        ba, bg = sensors.imu_bias(state.sensors.imu)
         P = est.P
         rec = Record(
-            pos_err,
-            vel_err,
-            rotvec_log(mat3(est.nav.C_bn, tr.C_bn.T)),
-            est.accel_bias - ba,
-            est.gyro_bias - bg,
-            est.clock - gps.clock,
-            jnp.sqrt(jnp.diagonal(P)),
-            P[:6, :6],
-            P[9:12, 9:12],
-            jnp.linalg.eigvalsh(P)[0] if spd else jnp.zeros(()),
-            jnp.max(jnp.abs(P - P.T)),
+            pos_err=errors.pos_err,
+            vel_err=errors.vel_err,
+            att_err=errors.att_err,
+            accel_bias_err=est.accel_bias - ba,
+            gyro_bias_err=est.gyro_bias - bg,
+            clock_err=est.clock - state.sensors.gps.clock,
+            sigma=jnp.sqrt(jnp.diagonal(P)),
+            P_pos_vel=P[:6, :6],
+            P_accel_bias=P[9:12, 9:12],
+            P_min_eig=jnp.linalg.eigvalsh(P)[0] if spd else jnp.zeros(()),
+            P_asym=jnp.max(jnp.abs(P - P.T)),
         )
-        return (est, (imu_err, baro, odo, gps)), rec
+        return state, rec
 
-    _, rec = jax.lax.scan(_epoch, (est, sens), (jnp.arange(n_epochs), imu, truth))
+    _, rec = jax.lax.scan(_epoch, state, (inputs, C_true))
     return rec
 
 
-def run_tracks(keys, traj, fp, sp, aids, imu_per_epoch, spd=False, const=None):
-    """Record [N, K, ...] of len(keys) tracks (vmapped and jitted; one compile per
-    trajectory shape, imu_per_epoch and spd); with `spd` the smallest eigenvalue of P at
-    every epoch too."""
-    const = sensors.gps_constellation() if const is None else const
+def run_tracks(keys, traj, fp, sp: Sensors, aids, imu_per_epoch, spd=False):
+    """Record [N, K, ...] of len(keys) tracks, each the engine's `epoch_step` once per epoch
+    (vmapped and jitted; one compile per trajectory shape, IMU error terms, imu_per_epoch
+    and spd); with `spd` the smallest eigenvalue of P at every epoch too."""
+    params = engine.Params(
+        imu=sp.imu,
+        baro=sp.baro,
+        odometer=sp.odometer,
+        gps=sp.gps,
+        filter=fp,
+        terrain=None,
+        sensor_height_m=jnp.zeros(()),
+    )
+    shape = engine.EpochShape(
+        dt_imu=float(traj.dt), imu_per_epoch=imu_per_epoch, imu_terms=sensors.imu_terms(sp.imu), gps=True, terrain=False
+    )
     aids = Aids(*(jnp.asarray(a) for a in aids))
-    return _compiled(imu_per_epoch, spd)(keys, traj, fp, sp, const, aids)
+    return _compiled(shape, spd)(keys, traj, params, aids)
 
 
 @lru_cache
-def _compiled(imu_per_epoch, spd):
-    track = partial(_track, imu_per_epoch=imu_per_epoch, spd=spd)
-    return jax.jit(jax.vmap(track, in_axes=(0, None, None, None, None, None)))
+def _compiled(shape, spd):
+    track = partial(_track, shape=shape, spd=spd)
+    return jax.jit(jax.vmap(track, in_axes=(0, None, None, None)))
 
 
 def nees(err, P):

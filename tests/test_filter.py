@@ -166,8 +166,14 @@ def _with_error(est, e):
 def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     """H of every measurement model equals the exact derivative (jax.jacfwd) of its
     residual with respect to the error state, where an error state e means the estimate
-    feedback(est, -e): the H's and the feedback use one convention. float64 derivatives of
-    the same expressions: tolerance 1e-9 relative to the largest entry."""
+    feedback(est, -e): the H's and the feedback use one convention.
+
+    The odometer, non-holonomic, baro and pseudorange H's are the exact derivatives: they
+    must agree to float64 round-off, 1e-12 relative to the largest entry (measured: 2e-16).
+    A position fix's H is the first-order NED offset, which drops the dependence of the
+    metres-per-radian scale (R + h) on the height and latitude errors: terms of relative
+    size |fix - estimate| / R (here 12 m / 6.4e6 m = 1.9e-6; measured 1.7e-6), so the
+    bound is twice that."""
     est = moving_estimate(2)
     p = params()
     r_u = earth.geodetic_to_ecef(est.nav.lat, est.nav.lon, est.nav.h)
@@ -186,7 +192,12 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     }[name]
     H = np.asarray(jax.jit(lambda e: model(e).H)(est))
     J = np.asarray(jax.jit(jax.jacfwd(lambda e: model(_with_error(est, e)).residual))(jnp.zeros(17)))
-    np.testing.assert_allclose(H, J, rtol=0, atol=1e-5 * np.abs(J).max())
+    if name.startswith("fix"):
+        offset = earth.geodetic_to_ned_offset(est.nav.lat, est.nav.lon, est.nav.h, fix2.lat, fix2.lon, est.nav.h)
+        relative = 2 * float(np.linalg.norm(np.asarray(offset))) / earth.A
+    else:
+        relative = 1e-12
+    np.testing.assert_allclose(H, J, rtol=0, atol=relative * np.abs(J).max())
     assert np.abs(J).max() > 0.5
 
 

@@ -97,9 +97,10 @@ def test_schuler_oscillation_from_accelerometer_bias():
         # North gyro bias at the equator: the bias axis is the earth-rate axis, so the
         # attitude error psi = eps t stays parallel to Omega and the earth-rate coupling
         # Omega x psi that the closed form neglects vanishes; the Foucault term is zero at
-        # the equator and the vertical is held. Left: second order in psi (<= 1 deg), 1e-4.
+        # the equator and the vertical is held. Left: terms second order in psi, at most
+        # psi^2 / 2 = 1.5e-4 at psi = 1 deg (measured: 3.8e-6 relative).
         # The east error then follows R eps (t - sin(w_s t) / w_s) with R = R_N + h.
-        (0.0, 0, 1e-3),
+        (0.0, 0, 1.5e-4),
         # East gyro bias at 45 N, the requirement's 2 %: here Omega x psi builds an azimuth
         # error Omega cos(lat) eps t^2 / 2 that feeds back into the level error, which is
         # low by (Omega t)^2 / 6 = 1.15 % at 1 h (the position, an integral, by about half).

@@ -41,7 +41,7 @@ def test_truth_file_round_trip_is_exact(truth, tmp_path):
 
 
 def test_external_truth_and_imu_file_loads_and_integrates(tmp_path):
-    """A record written by another tool in the DESIGN.md layout: a vehicle standing still at
+    """A record written by another tool in the docs/architecture.md layout: a vehicle standing still at
     45 N heading 30 deg, with its IMU in closed form (NumPy): the accelerometers read
     C_bn^T (-g_n), the gyros the earth rate C_bn^T w_ie. Standing still, the discrete
     mechanization keeps C_bn and v exactly, so the strapdown of the loaded record stays

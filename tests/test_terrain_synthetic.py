@@ -108,7 +108,7 @@ def presets():
 
 @pytest.mark.parametrize(
     "name,achieved",
-    [("paper_terrain1", (65.80, 3.100, 1.295)), ("paper_terrain2", (44.08, 2.262, 1.954))],
+    [("paper_terrain1", (65.800, 3.100, 1.295)), ("paper_terrain2", (44.080, 2.262, 1.954))],
 )
 def test_paper_presets_reproduce_their_documented_roughness(presets, name, achieved):
     m = presets[name]
@@ -116,8 +116,9 @@ def test_paper_presets_reproduce_their_documented_roughness(presets, name, achie
     r = roughness(m)
     assert (r.length_m, r.spacing_m, r.half_width_m) == (22_500.0, 30.0, 11_250.0)
     got = (r.sigma_t_m, r.sigma_z_m, r.sigma_z_area_m)
-    # reproducible: the documented values to 3 decimals (FFT rounding differs by ~1e-12)
-    np.testing.assert_allclose(got, achieved, rtol=1e-3)
+    # reproducible: the documented values to 3 decimals, i.e. within half a unit of the
+    # third decimal (FFT rounding differs by ~1e-12)
+    np.testing.assert_allclose(got, achieved, rtol=0, atol=5e-4)
     # and close to the paper's Table 1
     np.testing.assert_allclose(got, PAPER_TABLE1[name], rtol=0.015)
     np.testing.assert_allclose(np.mean(m.heights), 400.0, atol=2.0)
