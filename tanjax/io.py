@@ -16,6 +16,7 @@ import numpy as np
 
 from tanjax import metrics, tan
 from tanjax._atomic import atomic_path
+from tanjax.engine import BoundRecord
 from tanjax.scenario import Truth
 
 TRUTH_FORMAT = "tanjax.truth"
@@ -124,6 +125,7 @@ _SERIES = {
     "sigma/vel_ned_mps": "vel_sigma",
     "sigma/att_rad": "att_sigma",
 }
+_BOUND = {"bound/pos_ned_m": "pos_sigma", "bound/vel_ned_mps": "vel_sigma", "bound/att_rad": "att_sigma"}
 
 
 class ResultsWriter:
@@ -185,6 +187,8 @@ class ResultsWriter:
         f = self._file
         f["time_s"] = results.time_s
         f["fixes/time_s"] = results.fix_time_s
+        for name, field in _BOUND.items():
+            f[name] = getattr(results.bound, field)
         s = f.create_group("summary").attrs
         summary = results.summary
         s["n_converged"] = summary.n_converged
@@ -192,6 +196,7 @@ class ResultsWriter:
         s["rms_error_ned_m"] = summary.rms_error_ned_m
         s["cep50_m"], s["cep90_m"] = summary.cep50_m, summary.cep90_m
         s["window_s"] = summary.window_s
+        s["bound_rms_ned_m"] = summary.bound_rms_ned_m
         self._finished = True
 
     def __exit__(self, exc_type, exc, tb):
@@ -217,6 +222,7 @@ class ResultsFile(NamedTuple):
     fix_accepted: np.ndarray
     fix_err: np.ndarray
     fix_checks: np.ndarray
+    bound: "BoundRecord | None"  # the PCRB [K, 3] (None in files written before it existed)
     summary: "metrics.Summary"
     config_text: str
     seed: int
@@ -232,6 +238,7 @@ def _summary(f):
         cep50_m=float(s["cep50_m"]),
         cep90_m=float(s["cep90_m"]),
         window_s=np.asarray(s["window_s"]),
+        bound_rms_ned_m=np.asarray(s.get("bound_rms_ned_m", np.full(3, np.nan))),
     )
 
 
@@ -253,6 +260,7 @@ def read_results(path, tracks=slice(None)) -> ResultsFile:
             fix_accepted=f["fixes/accepted"][tracks],
             fix_err=f["fixes/error_ne_m"][tracks],
             fix_checks=f["fixes/checks"][tracks],
+            bound=BoundRecord(**{field: f[name][()] for name, field in _BOUND.items()}) if "bound" in f else None,
             summary=_summary(f),
             config_text=str(f.attrs["config"]),
             seed=int(f.attrs["seed"]),

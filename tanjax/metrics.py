@@ -28,6 +28,7 @@ class Summary(NamedTuple):
     cep50_m: float  # median final horizontal error, all tracks
     cep90_m: float
     window_s: np.ndarray  # [2]
+    bound_rms_ned_m: np.ndarray  # [3] the PCRB's rms over the window (NaN: no bound)
 
 
 def window_mask(time_s, window_s):
@@ -68,8 +69,14 @@ def cep(horizontal_m, p=0.5):
     return float(np.quantile(np.asarray(horizontal_m), p))
 
 
-def summarize(stats: TrackStats, window_s) -> Summary:
-    """Paper-style summary: counts, means over converged tracks, CEP over all tracks."""
+def bound_rms(sigma, time_s, window_s):
+    """The rms of a bound's 1-sigma [K, 3] over the window: sqrt(mean sigma^2) [3]."""
+    return np.sqrt(np.mean(np.asarray(sigma)[window_mask(np.asarray(time_s), window_s)] ** 2, axis=0))
+
+
+def summarize(stats: TrackStats, window_s, bound_rms_ned_m=None) -> Summary:
+    """Paper-style summary: counts, means over converged tracks, CEP over all tracks, and
+    the bound's rms over the window (`bound_rms`) when there is one."""
     c = stats.converged
     if c.any():
         mean_abs = stats.mean_abs_ned_m[c].mean(axis=0)
@@ -84,4 +91,5 @@ def summarize(stats: TrackStats, window_s) -> Summary:
         cep50_m=cep(stats.final_horizontal_m, 0.5),
         cep90_m=cep(stats.final_horizontal_m, 0.9),
         window_s=np.asarray(window_s, dtype=float),
+        bound_rms_ned_m=np.full(3, np.nan) if bound_rms_ned_m is None else np.asarray(bound_rms_ned_m, float),
     )

@@ -93,7 +93,8 @@ def plot_cep_histogram(res, ax=None, bins=20):
 
 def plot_error_envelope(res, axis=0, ax=None, converged_only=True):
     """One position-error axis (0 north, 1 east, 2 down) against time for every track, with
-    the filter's mean 3-sigma envelope (paper Figs. 5, 6, 9, 10)."""
+    the filter's mean 3-sigma envelope (paper Figs. 5, 6, 9, 10) and 3 x the posterior
+    Cramér–Rao bound."""
     fig, ax = _axes(ax)
     name = ("north", "east", "down")[axis]
     keep = res.converged if converged_only and res.converged.any() else np.ones_like(res.converged)
@@ -102,6 +103,10 @@ def plot_error_envelope(res, axis=0, ax=None, converged_only=True):
     ax.plot(res.time_s, err.T, lw=0.4, alpha=0.5, color="steelblue")
     ax.plot(res.time_s, three_sigma, color="crimson", lw=1.2, label="filter 3-sigma (mean)")
     ax.plot(res.time_s, -three_sigma, color="crimson", lw=1.2)
+    if res.bound is not None:
+        bound = 3.0 * res.bound.pos_sigma[:, axis]
+        ax.plot(res.time_s, bound, color="black", lw=1.0, ls="--", label="3 x PCRB (any estimator)")
+        ax.plot(res.time_s, -bound, color="black", lw=1.0, ls="--")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{name} error (m)")
     which = "converged tracks" if converged_only else "all tracks"

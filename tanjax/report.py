@@ -19,7 +19,16 @@ COLUMNS = (
     "cep50_m",
     "cep90_m",
     "window_s",
+    "north_rmse_over_pcrb",
+    "east_rmse_over_pcrb",
+    "down_rmse_over_pcrb",
 )
+
+
+def efficiency(s):
+    """RMSE / PCRB per axis over the window [3]: the rms error of the converged tracks over
+    the rms of the posterior Cramér–Rao bound (1 for an efficient estimator; NaN: no bound)."""
+    return np.asarray(s.rms_error_ned_m) / np.asarray(s.bound_rms_ned_m)
 
 
 def _row(label, s):
@@ -34,6 +43,7 @@ def _row(label, s):
         f"{s.cep50_m:.1f}",
         f"{s.cep90_m:.1f}",
         f"{w[0]:g}-{w[1]:g}",
+        *(f"{x:.3g}" for x in efficiency(s)),
     ]
 
 
@@ -45,7 +55,8 @@ def markdown(head, body):
 
 
 def table(rows):
-    """Markdown table of (label, Summary) pairs: means over converged tracks, as Table 2."""
+    """Markdown table of (label, Summary) pairs: means over converged tracks, as Table 2,
+    and the efficiency RMSE / PCRB per axis (`efficiency`)."""
     head = [
         "run",
         "tracks",
@@ -59,6 +70,9 @@ def table(rows):
         "CEP50 (m)",
         "CEP90 (m)",
         "window (s)",
+        "N RMSE/PCRB",
+        "E RMSE/PCRB",
+        "D RMSE/PCRB",
     ]
     return markdown(head, [[str(c) for c in _row(label, s)] for label, s in rows])
 

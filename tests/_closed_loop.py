@@ -102,7 +102,7 @@ def _epoch_inputs(traj: Trajectory, aids: Aids, imu_per_epoch):
     return engine.EpochInputs(
         epoch=jnp.arange(n_epochs),
         t=(jnp.arange(n_epochs) + 1) * traj.dt * imu_per_epoch,
-        truth=engine.TruthSample(lat=truth.lat, lon=truth.lon, h=truth.h, v_ned=truth.v_ned),
+        truth=engine.TruthSample(lat=truth.lat, lon=truth.lon, h=truth.h, v_ned=truth.v_ned, C_bn=truth.C_bn),
         imu=traj.imu[: n_epochs * imu_per_epoch].reshape(n_epochs, imu_per_epoch, 6),
         aids=engine.AidMasks(
             odometer=every(aids.odometer),
@@ -111,7 +111,7 @@ def _epoch_inputs(traj: Trajectory, aids: Aids, imu_per_epoch):
             nonholonomic=every(aids.nonholonomic),
             terrain_sample=every(False),
         ),
-    ), truth.C_bn
+    )
 
 
 def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engine.EpochShape, spd):
@@ -119,10 +119,9 @@ def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engi
     k_fix = jax.random.fold_in(key, _FIX_STREAM)
     nav0 = jax.tree.map(lambda a: a[0], traj.nav)
     state = engine.init_track(keys, nav0, params, _TERCOM)
-    inputs, C_true = _epoch_inputs(traj, aids, shape.imu_per_epoch)
+    inputs = _epoch_inputs(traj, aids, shape.imu_per_epoch)
 
-    def _epoch(state, xs):
-        inputs, C = xs
+    def _epoch(state, inputs):
         state = engine.epoch_step(state, inputs, keys, params, shape)  # the engine's own epoch
         tr, e = inputs.truth, inputs.epoch
         dn = aids.fix_sigma * jax.random.normal(jax.random.fold_in(k_fix, e), (3,))
@@ -131,7 +130,7 @@ def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engi
         fix_now = (aids.fix_every > 0) & ((e + 1) % jnp.maximum(aids.fix_every, 1) == 0)
         est, _ = filt.update_position_fix(state.estimate, fix, params.filter, fix_now)
         state = state._replace(estimate=est)
-        errors = engine.epoch_record(est, tr, C)
+        errors = engine.epoch_record(est, tr)
         ba, bg = sensors.imu_bias(state.sensors.imu)
         P = est.P
         rec = Record(
@@ -149,7 +148,7 @@ def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engi
         )
         return state, rec
 
-    _, rec = jax.lax.scan(_epoch, state, (inputs, C_true))
+    _, rec = jax.lax.scan(_epoch, state, inputs)
     return rec
 
 

@@ -13,7 +13,6 @@ from scipy.stats import chi2
 
 from tanjax import earth, ins, sensors
 from tanjax import filter as filt
-from tanjax.filter import _measurements as meas_models
 from tanjax.rotations import dcm_from_euler, mat3, rotvec_log
 
 IMU = sensors.imu_grade("paper_low")
@@ -183,12 +182,12 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     fix2 = filt.PositionFix(est.nav.lat + 1e-6, est.nav.lon - 2e-6, jnp.diag(jnp.array([25.0, 16.0])))
     fix3 = filt.PositionFix(fix2.lat, fix2.lon, jnp.eye(3) * 9.0, est.nav.h + 3.0)
     model = {
-        "odometer": lambda e: meas_models._odometer(e, 20.0, p),
-        "nonholonomic": lambda e: meas_models._nonholonomic(e, p),
-        "baro": lambda e: meas_models._baro(e, 349.0, p),
-        "fix_ne": lambda e: meas_models._position_fix(e, fix2),
-        "fix_ned": lambda e: meas_models._position_fix(e, fix3),
-        "pseudoranges": lambda e: meas_models._pseudoranges(e, gps_meas, p),
+        "odometer": lambda e: filt.odometer_model(e, 20.0, p),
+        "nonholonomic": lambda e: filt.nonholonomic_model(e, p),
+        "baro": lambda e: filt.baro_model(e, 349.0, p),
+        "fix_ne": lambda e: filt.position_fix_model(e, fix2),
+        "fix_ned": lambda e: filt.position_fix_model(e, fix3),
+        "pseudoranges": lambda e: filt.pseudorange_model(e, gps_meas, p),
     }[name]
     H = np.asarray(jax.jit(lambda e: model(e).H)(est))
     J = np.asarray(jax.jit(jax.jacfwd(lambda e: model(_with_error(est, e)).residual))(jnp.zeros(17)))
@@ -379,7 +378,7 @@ def test_baro_vertical_only_masks_the_gain_and_keeps_joseph_exact():
     h_baro = est.nav.h + 7.0  # a 7 m disagreement, far inside the gate
     new, info = filt.update_baro(est, h_baro, p, True)
     assert bool(info.accepted)
-    lin = meas_models._baro(est, h_baro, p)
+    lin = filt.baro_model(est, h_baro, p)
     P, H, R = np.asarray(est.P), np.asarray(lin.H), float(lin.R[0])
     K = P @ H.T / (H @ P @ H.T + R)
     K[~np.isin(np.arange(17), (2, 5))] = 0.0

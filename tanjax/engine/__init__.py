@@ -15,6 +15,7 @@ its named state), `_dispatch` (programs, chunks, devices, processes, progress) a
 (the world, the parameters and the public `run`). docs/architecture.md describes the whole.
 """
 
+from tanjax.engine._bound import BoundRecord, bound_epoch, posterior_bound, terrain_variance
 from tanjax.engine._dispatch import (
     Programs,
     Progress,
@@ -66,6 +67,7 @@ from tanjax.engine._step import (
 __all__ = [
     "AidMasks",
     "BlockOutput",
+    "BoundRecord",
     "EpochInputs",
     "EpochRecord",
     "EpochShape",
@@ -85,6 +87,7 @@ __all__ = [
     "World",
     "assemble",
     "block_step",
+    "bound_epoch",
     "build_params",
     "chunks",
     "compile_tracks",
@@ -96,11 +99,13 @@ __all__ = [
     "make_schedule",
     "noise_keys",
     "output_times",
+    "posterior_bound",
     "programs",
     "run",
     "shared_inputs",
     "simulate_truth",
     "stats_window",
+    "terrain_variance",
     "track_keys",
     "tracks_per_device",
 ]

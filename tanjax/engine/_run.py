@@ -10,6 +10,7 @@ import numpy as np
 from tanjax import filter as filt
 from tanjax import metrics
 from tanjax.config import Config, ConfigError
+from tanjax.engine._bound import BoundRecord, posterior_bound
 from tanjax.engine._dispatch import Programs, Progress, TrackOutput, chunks, programs
 from tanjax.engine._schedule import (
     Schedule,
@@ -38,6 +39,7 @@ class Results(NamedTuple):
     fix_time_s: np.ndarray  # [B]
     stats: metrics.TrackStats
     summary: metrics.Summary
+    bound: BoundRecord  # the PCRB at the output epochs
     config: Config
     seed: int
     n_tracks: int
@@ -93,10 +95,12 @@ def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Para
 class Recorder:
     """One run's chunks as they arrive: per-chunk track statistics, the results writer (if
     any, see `tanjax.io.ResultsWriter`) and, with `keep_output`, the time series; then the
-    `Results`."""
+    `Results`, with the run's bound."""
 
-    def __init__(self, config: Config, schedule: Schedule, n_tracks, seed, writer=None, keep_output=True):
-        self.config, self.n_tracks, self.seed = config, n_tracks, seed
+    def __init__(
+        self, config: Config, schedule: Schedule, bound: BoundRecord, n_tracks, seed, writer=None, keep_output=True
+    ):
+        self.config, self.bound, self.n_tracks, self.seed = config, bound, n_tracks, seed
         self.time_s, self.fix_time_s = output_times(schedule), fix_times(schedule)
         self.window = stats_window(config, schedule)
         self.writer, self.keep_output = writer, keep_output
@@ -114,8 +118,11 @@ class Recorder:
     def results(self) -> Results:
         stats = metrics.concatenate(self._stats)
         output = jax.tree.map(lambda *a: np.concatenate(a), *self._parts) if self.keep_output else None
-        summary = metrics.summarize(stats, self.window)
-        return Results(self.time_s, output, self.fix_time_s, stats, summary, self.config, self.seed, self.n_tracks)
+        bound_rms = metrics.bound_rms(self.bound.pos_sigma, self.time_s, self.window)
+        summary = metrics.summarize(stats, self.window, bound_rms)
+        return Results(
+            self.time_s, output, self.fix_time_s, stats, summary, self.bound, self.config, self.seed, self.n_tracks
+        )
 
 
 def run(
@@ -128,8 +135,8 @@ def run(
     progress=False,
     devices=None,
 ) -> Results:
-    """Run a Monte Carlo study: the world once, then chunks of tracks over the devices
-    (`chunks`).
+    """Run a Monte Carlo study: the world once, the posterior Cramér–Rao bound along its
+    truth (`posterior_bound`), then chunks of tracks over the devices (`chunks`).
 
     `writer` (see `tanjax.io.ResultsWriter`) receives each chunk as it finishes, so a run
     to a file never holds all tracks' time series; `keep_output=False` drops them here.
@@ -139,7 +146,8 @@ def run(
     seed = config.monte_carlo.seed if seed is None else seed
     world = simulate_truth(config) if world is None else world
     progs, shared, params = compile_tracks(config, world)
-    recorder = Recorder(config, progs.schedule, n_tracks, seed, writer, keep_output)
+    bound = posterior_bound(shared, params, progs.schedule)
+    recorder = Recorder(config, progs.schedule, bound, n_tracks, seed, writer, keep_output)
     chunk_size = config.monte_carlo.chunk_size
     with Progress(n_tracks, progress) as bar:
         for start, _, out in chunks(progs, shared, params, n_tracks, seed, chunk_size, devices, bar.update):

@@ -48,6 +48,7 @@ class TruthSample(NamedTuple):
     lon: jax.Array
     h: jax.Array
     v_ned: jax.Array  # [3]
+    C_bn: jax.Array  # [3, 3] attitude, body to NED
 
 
 class AidMasks(NamedTuple):
@@ -75,7 +76,6 @@ class Shared(NamedTuple):
 
     epochs: EpochInputs  # each leaf [B, O, E, ...]
     fix_enabled: jax.Array  # [B] terrain aiding window at the block end
-    truth_C_out: jax.Array  # [B, O, 3, 3] truth attitude at output epochs
     nav0: ins.NavState  # truth at t = 0
 
 
@@ -171,9 +171,7 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
     on_sample = np.arange(1, n_epochs + 1) % s.epochs_per_sample == 0
     t_fix = fix_times(s)
     fix_enabled = _in_windows(t_fix, a.tercom) & (t_fix <= s.n_outputs * s.epochs_per_output * s.epoch.dt_epoch + 1e-9)
-    out_idx = ends[n_epoch - 1 :: n_epoch]
-    euler = np.asarray(truth.euler)[out_idx]
-    C_out = np.asarray(dcm_from_euler(euler[:, 0], euler[:, 1], euler[:, 2]))
+    euler = np.asarray(truth.euler)[ends]
     layout = lambda x: jnp.asarray(x).reshape((n_block, n_out, n_epoch) + np.shape(x)[1:])
     epochs = EpochInputs(
         epoch=np.arange(n_epochs),
@@ -183,6 +181,7 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
             lon=np.asarray(truth.lon)[ends],
             h=np.asarray(truth.h)[ends],
             v_ned=np.asarray(truth.v_ned)[ends],
+            C_bn=np.asarray(dcm_from_euler(euler[:, 0], euler[:, 1], euler[:, 2])),
         ),
         imu=imu.reshape(n_epochs, n_imu, 6),
         aids=AidMasks(
@@ -196,6 +195,5 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
     return Shared(
         epochs=jax.tree.map(layout, epochs),
         fix_enabled=jnp.asarray(fix_enabled),
-        truth_C_out=jnp.asarray(C_out).reshape(n_block, n_out, 3, 3),
         nav0=initial_nav(truth),
     )

@@ -216,14 +216,14 @@ def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: 
     return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), profile)
 
 
-def epoch_record(est: filt.Estimate, truth: TruthSample, C_true) -> EpochRecord:
+def epoch_record(est: filt.Estimate, truth: TruthSample) -> EpochRecord:
     """Errors and sigmas of an estimate against the truth."""
     nav = est.nav
     sigma = jnp.sqrt(jnp.diagonal(est.P))
     return EpochRecord(
         pos_err=earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, nav.lat, nav.lon, nav.h),
         vel_err=nav.v_ned - truth.v_ned,
-        att_err=rotvec_log(mat3(nav.C_bn, C_true.T)),
+        att_err=rotvec_log(mat3(nav.C_bn, truth.C_bn.T)),
         pos_sigma=sigma[0:3],
         vel_sigma=sigma[3:6],
         att_sigma=sigma[6:9],
@@ -258,13 +258,11 @@ def block_step(
     epochs = jax.tree.map(at, shared.epochs)  # each leaf [O, E, ...]
     step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch), None)
 
-    def _output(s, xs):
-        inputs, C_true = xs
+    def _output(s, inputs):
         s, _ = jax.lax.scan(step, s, inputs)
-        last = jax.tree.map(lambda a: a[-1], inputs.truth)
-        return s, epoch_record(s.estimate, last, C_true)
+        return s, epoch_record(s.estimate, jax.tree.map(lambda a: a[-1], inputs.truth))
 
-    state, record = jax.lax.scan(_output, state, (epochs, at(shared.truth_C_out)))
+    state, record = jax.lax.scan(_output, state, epochs)
     if not schedule.epoch.terrain:
         none = FixRecord(accepted=jnp.zeros((), bool), error=jnp.full(2, jnp.nan), checks=jnp.zeros(N_CHECKS, bool))
         return state, BlockOutput(record, none)

@@ -8,12 +8,18 @@ the error state, so an `Estimate` carries only the corrected states and P.
 
 Per track and filter epoch: integrate the IMU compensated with `est.accel_bias`,
 `est.gyro_bias`, then `predict`, then any of the `update_*` functions, each with an
-`enabled` mask; each returns (est, UpdateInfo).
+`enabled` mask; each returns (est, UpdateInfo). `<aid>_model` builds the aid's
+`Linearized` measurement (residual, H, R) at an estimate, for `error_update`.
 """
 
 from tanjax.filter._config import MAX_GATE_ROWS, FilterConfig, FilterParams, filter_params, gate_thresholds
 from tanjax.filter._measurements import (
     PositionFix,
+    baro_model,
+    nonholonomic_model,
+    odometer_model,
+    position_fix_model,
+    pseudorange_model,
     update_baro,
     update_nonholonomic,
     update_odometer,
@@ -35,6 +41,7 @@ __all__ = [
     "PositionFix",
     "ProcessNoise",
     "UpdateInfo",
+    "baro_model",
     "correct_nav",
     "discretize",
     "error_dynamics",
@@ -43,7 +50,11 @@ __all__ = [
     "filter_params",
     "gate_thresholds",
     "init_estimate",
+    "nonholonomic_model",
+    "odometer_model",
+    "position_fix_model",
     "predict",
+    "pseudorange_model",
     "transition",
     "update_baro",
     "update_nonholonomic",

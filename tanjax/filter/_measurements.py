@@ -37,18 +37,21 @@ def _all(n):
     return jnp.ones(n, dtype=bool)
 
 
-def _odometer(est, speed, params):
+def odometer_model(est, speed, params) -> Linearized:
+    """Odometer speed as the velocity along body x (see `update_odometer`)."""
     v_b, H = _body_velocity(est.nav)
     R = jnp.reshape(params.odometer_sigma**2 + (params.odometer_scale_sigma * v_b[0]) ** 2, (1,))
     return Linearized((v_b[0] - speed)[None], H[:1], R, _all(1))
 
 
-def _nonholonomic(est, params):
+def nonholonomic_model(est, params) -> Linearized:
+    """Zero lateral and vertical body velocity (see `update_nonholonomic`)."""
     v_b, H = _body_velocity(est.nav)
     return Linearized(v_b[1:], H[1:], jnp.full(2, params.nonholonomic_sigma**2), _all(2))
 
 
-def _baro(est, h_baro, params):
+def baro_model(est, h_baro, params) -> Linearized:
+    """Barometric altitude through the sensor's lag (see `update_baro`)."""
     nav = est.nav
     residual = (nav.h + params.baro_delay_tau * nav.v_ned[2] - h_baro)[None]
     H = _row({2: -1.0, 5: params.baro_delay_tau})
@@ -56,7 +59,8 @@ def _baro(est, h_baro, params):
     return Linearized(residual, H, R, _all(1), params.baro_gain_mask)
 
 
-def _position_fix(est, fix):
+def position_fix_model(est, fix) -> Linearized:
+    """A N/E or N/E/D position fix (see `update_position_fix`)."""
     nav = est.nav
     n = fix.R.shape[-1]
     h_fix = fix.h if n == 3 else nav.h
@@ -65,7 +69,8 @@ def _position_fix(est, fix):
     return Linearized(residual, H, fix.R, _all(n))
 
 
-def _pseudoranges(est, meas, params):
+def pseudorange_model(est, meas, params) -> Linearized:
+    """GPS pseudoranges, tightly coupled (see `update_pseudoranges`)."""
     nav = est.nav
     los = meas.sat_pos - earth.geodetic_to_ecef(nav.lat, nav.lon, nav.h)
     rng = jnp.sqrt(jnp.sum(los**2, axis=-1))
@@ -79,13 +84,13 @@ def _pseudoranges(est, meas, params):
 def update_odometer(est, speed, params, enabled):
     """Odometer speed (m/s) as the velocity along body x;
     R = odometer_sigma^2 + (odometer_scale_sigma v^_b,x)^2."""
-    return error_update(est, _odometer(est, speed, params), enabled, params)
+    return error_update(est, odometer_model(est, speed, params), enabled, params)
 
 
 def update_nonholonomic(est, params, enabled):
     """Non-holonomic constraints of a land vehicle: zero lateral and vertical body
     velocity, v_b,y = v_b,z = 0, with R = nonholonomic_sigma^2 I."""
-    return error_update(est, _nonholonomic(est, params), enabled, params)
+    return error_update(est, nonholonomic_model(est, params), enabled, params)
 
 
 def update_baro(est, h_baro, params, enabled):
@@ -96,7 +101,7 @@ def update_baro(est, h_baro, params, enabled):
     atmospheric errors enter as white noise: R = baro_sigma^2 + (baro_scale_sigma h^)^2
     (see `filter_params`). With `baro_vertical_only` the update corrects
     the down position and velocity alone (see `error_update`'s gain mask)."""
-    return error_update(est, _baro(est, h_baro, params), enabled, params)
+    return error_update(est, baro_model(est, h_baro, params), enabled, params)
 
 
 class PositionFix(NamedTuple):
@@ -112,7 +117,7 @@ class PositionFix(NamedTuple):
 def update_position_fix(est, fix, params, enabled):
     """Position fix (e.g. TERCOM), any `fix` with lat, lon, R and, for a 3x3 R, h:
     residual = NED offset of the estimate from the fix, H = [I 0]."""
-    return error_update(est, _position_fix(est, fix), enabled, params)
+    return error_update(est, position_fix_model(est, fix), enabled, params)
 
 
 def update_pseudoranges(est, meas, params, enabled):
@@ -123,4 +128,4 @@ def update_pseudoranges(est, meas, params, enabled):
     rho^_i = |r_s,i - r^| + c^_b;  H_i = [-u_i^T C_en, 0, ..., 0, 1 (clock bias), 0].
     R = pseudorange_sigma^2 I (code noise and lumped range error, see `filter_params`).
     """
-    return error_update(est, _pseudoranges(est, meas, params), enabled, params)
+    return error_update(est, pseudorange_model(est, meas, params), enabled, params)

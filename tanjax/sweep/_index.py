@@ -29,6 +29,7 @@ METRICS = (
     "rms_east_m",
     "rms_down_m",
     "rms_horizontal_m",
+    "pcrb_horizontal_m",
     "cep50_m",
     "cep90_m",
     *ROUGHNESS,
@@ -71,6 +72,7 @@ def index_row(point: Point, path, roughness):
         _mean_horizontal(path, s.window_s),
         *rms,
         float(np.hypot(rms[0], rms[1])),
+        float(np.hypot(*np.asarray(s.bound_rms_ned_m)[:2])),
         s.cep50_m,
         s.cep90_m,
         *roughness,
@@ -136,6 +138,7 @@ _TABLE = (  # index column -> table heading
     ("mean_down_m", "D mean (m)"),
     ("mean_horizontal_m", "horiz. mean (m)"),
     ("rms_horizontal_m", "horiz. rms (m)"),
+    ("pcrb_horizontal_m", "horiz. PCRB (m)"),
     ("cep50_m", "CEP50 (m)"),
     ("cep90_m", "CEP90 (m)"),
     ("sigma_t_m", "sigma_T (m)"),
@@ -163,7 +166,7 @@ def _is_number(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _draw(ax, rows, others, xkey, ykey):
+def _draw(ax, rows, others, xkey, ykey, ls="-", suffix=""):
     """One line per combination of the other axes' values (a single line when no two
     points share them, as in a zip sweep); a non-numeric x is categorical."""
     groups = {}
@@ -179,18 +182,20 @@ def _draw(ax, rows, others, xkey, ykey):
         pos = lambda x: labels.index(_cell(x))
         ax.set_xticks(range(len(labels)), labels)
         ax.set_xlim(-0.5, len(labels) - 0.5)  # every category in view, even where y is NaN
-    for key, g in groups.items():
+    for k, (key, g) in enumerate(groups.items()):  # colour by group, so two calls pair up
         g = sorted(g, key=lambda r: pos(r[xkey]))
         label = ", ".join(f"{o} = {v}" for o, v in zip(others, key)) if key else None
-        ax.plot([pos(r[xkey]) for r in g], [r[ykey] for r in g], marker="o", label=label)
-    if any(key for key in groups):
+        label = f"{label or ''}{suffix}" or None
+        ax.plot([pos(r[xkey]) for r in g], [r[ykey] for r in g], marker="o", ls=ls, color=f"C{k}", label=label)
+    if any(key for key in groups) or suffix:
         ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
 
 
 def sweep_figures(axes, rows):
-    """{name: Figure}: convergence rate and mean horizontal error against each axis, and
-    against the measured roughness for each terrain axis."""
+    """{name: Figure}: convergence rate, mean horizontal error, and the horizontal RMSE with
+    the posterior Cramér–Rao bound (dashed) against each axis, and against the measured
+    roughness for each terrain axis."""
     from matplotlib.figure import Figure
 
     figs = {}
@@ -207,13 +212,18 @@ def sweep_figures(axes, rows):
                 )
             )
         for fig_name, xset, title in panels:
-            fig = Figure(figsize=(max(6.0, 4.5 * len(xset)), 6.5), layout="constrained")
-            grid = fig.subplots(2, len(xset), squeeze=False)
+            fig = Figure(figsize=(max(6.0, 4.5 * len(xset)), 9.5), layout="constrained")
+            grid = fig.subplots(3, len(xset), squeeze=False)
             for j, (xkey, xlabel) in enumerate(xset):
                 for i, (ykey, ylabel) in enumerate(_Y):
                     _draw(grid[i, j], rows, others, xkey, ykey)
-                    grid[i, j].set_xlabel(xlabel)
                     grid[i, j].set_ylabel(ylabel)
+                _draw(grid[2, j], rows, others, xkey, "rms_horizontal_m", suffix=" RMSE")
+                _draw(grid[2, j], rows, others, xkey, "pcrb_horizontal_m", ls="--", suffix=" PCRB")
+                grid[2, j].set_yscale("log")
+                grid[2, j].set_ylabel("horizontal RMSE and PCRB (m)")
+                for i in range(3):
+                    grid[i, j].set_xlabel(xlabel)
                 grid[0, j].set_ylim(-0.05, 1.05)
             fig.suptitle(title)
             figs[fig_name] = fig

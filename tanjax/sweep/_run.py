@@ -111,7 +111,8 @@ def _run_batch(batch, size, paths, on_finished):
         for m in batch:
             own = stack.enter_context(contextlib.ExitStack())  # closed when the point is done
             writer = own.enter_context(io.ResultsWriter(paths[m.point.id], m.point.config, n, seed))
-            recorders.append(engine.Recorder(m.point.config, m.schedule, n, seed, writer, keep_output=False))
+            bound = engine.posterior_bound(m.shared, m.params, m.schedule)
+            recorders.append(engine.Recorder(m.point.config, m.schedule, bound, n, seed, writer, keep_output=False))
             closers.append(own)
         for start, _, out in engine.chunks(progs, shared, params, n, seed, cfg.monte_carlo.chunk_size):
             for i, recorder in enumerate(recorders):

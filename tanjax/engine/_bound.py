@@ -1,0 +1,107 @@
+"""The posterior Cramér–Rao bound (PCRB) of the navigation errors along the truth.
+
+Tichavský, Muravchik & Nehorai (1998): for x_k+1 = Phi_k x_k + w_k, w_k ~ N(0, Q_k), and
+measurements z_k = h_k(x_k) + v_k, v_k ~ N(0, R_k), the information matrix obeys
+
+    J_k+1 = (Q_k + Phi_k J_k^-1 Phi_k^T)^-1 + E[H_k^T R_k^-1 H_k],   H_k = dh_k/dx at the true x,
+
+and any estimator's error covariance is >= J^-1. Here x is the filter's error state, with
+the filter's own model: Phi and Q of `filter.predict` and the H and R of its aids
+(`filter.<aid>_model`), every one evaluated at the truth. A terrain sample measures the
+ground height under the vehicle, h_map(true position) + baro noise: H = -(dh/dN, dh/dE) on
+the position error (the bicubic gradient of the surface the truth drives on), R = the
+barometer's white noise^2 + the map's representation error^2, the mean square of bicubic
+minus bilinear height at the route's samples (the navigator samples the map bilinearly).
+The expectation over the Monte Carlo truths is a single term: every track of a run drives
+the one truth trajectory, and H depends on the truth alone, so the bound is one recursion
+per run, run here in covariance form P = J^-1 with the filter's own sequential Joseph update
+(`filter.error_update`) at a zero residual: the optimal gain for every state, nothing gated.
+"""
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tanjax import earth, ins, sensors, terrain
+from tanjax import filter as filt
+from tanjax.engine._schedule import EpochInputs, EpochShape, Schedule, Shared
+from tanjax.engine._step import Params
+
+
+class BoundRecord(NamedTuple):
+    """The PCRB as 1-sigma values, sqrt(diag J^-1), at the output epochs [K, 3]."""
+
+    pos_sigma: np.ndarray  # N/E/D (m)
+    vel_sigma: np.ndarray  # (m/s)
+    att_sigma: np.ndarray  # (rad)
+
+
+def _condition(est: filt.Estimate, lin: filt.Linearized, enabled, params: Params):
+    """The optimal covariance update of one linearised measurement (zero residual, no gain mask)."""
+    lin = lin._replace(residual=jnp.zeros_like(lin.residual), gain_mask=None)
+    est, _ = filt.error_update(est, lin, enabled, params.filter)
+    return est
+
+
+def terrain_variance(shared: Shared, params: Params):
+    """R of a terrain sample: the barometer's white noise^2 plus the mean square of the map's
+    representation error (bicubic minus bilinear height) at the route's terrain samples."""
+    truth, on = shared.epochs.truth, shared.epochs.aids.terrain_sample
+    h_true, _ = terrain.height_bicubic(params.terrain, truth.lat, truth.lon)
+    h_map, _ = terrain.height(params.terrain, truth.lat, truth.lon)
+    square = jnp.where(on, (h_true - h_map) ** 2, 0.0)
+    representation = jnp.sum(square) / jnp.maximum(jnp.sum(on), 1)
+    return params.baro.noise_sigma**2 + representation
+
+
+def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: EpochShape, terrain_var):
+    """One filter epoch of the bound: the filter's prediction and aids, linearised at the
+    truth, and the terrain sample's information. `est` carries P; its nav is the truth."""
+    truth, aids = inputs.truth, inputs.aids
+    nav = ins.NavState(truth.lat, truth.lon, truth.h, truth.v_ned, truth.C_bn)
+    f_mean, w_mean = jnp.mean(inputs.imu[:, :3], axis=0), jnp.mean(inputs.imu[:, 3:], axis=0)
+    est = filt.predict(est._replace(nav=nav), f_mean, w_mean, shape.dt_epoch, params.filter)
+    fp = params.filter
+    est = _condition(est, filt.baro_model(est, truth.h, fp), aids.baro, params)
+    est = _condition(est, filt.odometer_model(est, 0.0, fp), aids.odometer, params)
+    est = _condition(est, filt.nonholonomic_model(est, fp), aids.nonholonomic, params)
+    if shape.gps:
+        n_sat = params.gps.constellation.n_satellites
+        quiet = sensors.GpsState(clock=jnp.zeros(2), range_error=jnp.zeros(n_sat))
+        r_user = earth.geodetic_to_ecef(truth.lat, truth.lon, truth.h)
+        z = jnp.zeros(sensors.gps_noise_dim(n_sat))
+        _, meas = sensors.gps_measure(quiet, params.gps, z, r_user, inputs.t, shape.dt_epoch)
+        est = _condition(est, filt.pseudorange_model(est, meas, fp), aids.gps, params)
+    if shape.terrain:
+        g, _ = terrain.gradient_bicubic(params.terrain, truth.lat, truth.lon)
+        H = jnp.zeros((1, est.P.shape[0])).at[0, :2].set(-g)
+        lin = filt.Linearized(jnp.zeros(1), H, jnp.reshape(terrain_var, (1,)), jnp.ones(1, bool))
+        est = _condition(est, lin, aids.terrain_sample, params)
+    return est
+
+
+@partial(jax.jit, static_argnames="schedule")
+def _bound(shared: Shared, params: Params, schedule: Schedule):
+    shape = schedule.epoch
+    terrain_var = terrain_variance(shared, params) if shape.terrain else jnp.zeros(())
+    by_output = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), shared.epochs)  # [B O, E, ...]
+    zero = jnp.zeros(3)
+    P0 = jnp.diag(params.filter.init_sigma**2)
+    est = filt.Estimate(shared.nav0, zero, zero, jnp.zeros(2), P0)
+    step = lambda e, inputs: (bound_epoch(e, inputs, params, shape, terrain_var), None)
+
+    def _output(e, inputs):
+        e, _ = jax.lax.scan(step, e, inputs)
+        return e, jnp.sqrt(jnp.diagonal(e.P)[:9])
+
+    _, sigma = jax.lax.scan(_output, est, by_output)
+    return sigma
+
+
+def posterior_bound(shared: Shared, params: Params, schedule: Schedule) -> BoundRecord:
+    """The PCRB of a run at its output epochs (host arrays [K, 3])."""
+    sigma = np.asarray(_bound(shared, params, schedule))[: schedule.n_outputs]
+    return BoundRecord(pos_sigma=sigma[:, 0:3], vel_sigma=sigma[:, 3:6], att_sigma=sigma[:, 6:9])
