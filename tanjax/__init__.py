@@ -13,6 +13,10 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+from tanjax import _cache  # noqa: E402
+
+compile_cache_dir = _cache.configure()  # the persistent compilation cache (see tanjax/_cache.py)
+
 __version__ = "0.1.0"
 
 from tanjax import earth, filter, ins, metrics, rotations, scenario, sensors, tan, terrain  # noqa: E402

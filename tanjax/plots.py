@@ -116,6 +116,28 @@ def plot_error_envelope(res, axis=0, ax=None, converged_only=True):
     return fig
 
 
+def plot_horizontal_comparison(runs, ax=None):
+    """Horizontal position error against time of several runs, `runs` = [(label, results
+    file)]: the rms over all tracks (diverged ones included) and the median, with the
+    horizontal PCRB of each run (dashed) where it has one."""
+    fig, ax = _axes(ax, figsize=(8.0, 4.5))
+    for k, (label, res) in enumerate(runs):
+        horizontal = np.hypot(res.pos_err[..., 0], res.pos_err[..., 1])
+        color = f"C{k}"
+        ax.plot(res.time_s, np.sqrt(np.mean(horizontal**2, axis=0)), color=color, lw=1.4, label=f"{label}: rms")
+        ax.plot(res.time_s, np.median(horizontal, axis=0), color=color, lw=0.9, ls=":", label=f"{label}: median")
+        if res.bound is not None:
+            pcrb = np.hypot(res.bound.pos_sigma[:, 0], res.bound.pos_sigma[:, 1])
+            ax.plot(res.time_s, pcrb, color=color, lw=0.9, ls="--", label=f"{label}: PCRB")
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("horizontal position error (m)")
+    ax.set_title(f"horizontal error, {runs[0][1].pos_err.shape[0]} tracks per run")
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
 def results_figures(res, out_dir, stem, fmt="png"):
     """The report figures of one results file: CEP histogram, N/E/D error envelopes, and the
     scenario's pitch and terrain profile (the truth is rebuilt from the stored config)."""

@@ -88,14 +88,22 @@ def csv(rows):
 
 
 def figures(paths, out_dir):
-    """Draw the paper's figures for each results file into out_dir; returns the files."""
+    """Draw the paper's figures for each results file into out_dir and, for several files, a
+    figure comparing their horizontal errors (`plots.plot_horizontal_comparison`); returns
+    the files."""
     from tanjax import io, plots
+    from tanjax._atomic import atomic_path
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
+    written, runs = [], []
     for path in paths:
         res = io.read_results(path)
         stem = Path(path).stem
         written += plots.results_figures(res, out_dir, stem)
+        runs.append((stem, res))
+    if len(runs) > 1:
+        written.append(out_dir / "comparison_horizontal_error.png")
+        with atomic_path(written[-1]) as tmp:
+            plots.plot_horizontal_comparison(runs).savefig(tmp, format="png", dpi=120)
     return written
