@@ -162,7 +162,8 @@ def _pyins_worker(args):
             z = np.array([self.data.loc[t, "alt"] - pva["alt"]])  # down error = -(h_ins - h_meas)
             return z, error_model.position_error_jacobian(pva)[2:3], self.R
 
-    config, (truth, terrain_map), t_truth = _setup(args)
+    config, world, t_truth = _setup(args)
+    truth, terrain_map = world.truth, world.terrain_map
     rng = np.random.RandomState(args.seed)
     schedule = engine.make_schedule(config, truth, terrain_map)
     shared = engine.shared_inputs(config, truth, schedule)

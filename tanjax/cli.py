@@ -106,9 +106,10 @@ def cmd_scenario(args):
 
     config = _load(args)
     out = _out_path(args.out)
-    truth, terrain_map = tanjax.simulate_truth(config)
+    world = tanjax.simulate_truth(config)
+    truth = world.truth
     io.write_truth(out, truth, config.text)
-    print(scenario.scenario_summary(truth, terrain_map, config.scenario.sensor_height_m).describe())
+    print(scenario.scenario_summary(truth, world.ground, config.scenario.sensor_height_m).describe())
     print(f"wrote {out} ({truth.f_b.shape[0]} IMU samples at {1 / float(truth.dt):g} Hz)")
     return 0
 

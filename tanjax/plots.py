@@ -151,10 +151,11 @@ def results_figures(res, out_dir, stem, fmt="png"):
     figs = [("cep_histogram", plot_cep_histogram(res))]
     figs += [(f"{n}_error", plot_error_envelope(res, i)) for i, n in enumerate(("north", "east", "down"))]
     cfg = config_mod.from_dict(tomllib.loads(res.config_text), source=f"{stem} (stored config)")
-    truth, terrain_map = simulate_truth(cfg)
+    world = simulate_truth(cfg)
+    truth, ground = world.truth, world.ground
     figs += [
         ("pitch", plot_pitch(truth, cfg.scenario.max_pitch_deg)),
-        ("terrain_profile", plot_terrain_profile(truth, terrain_map, cfg.scenario.sensor_height_m)),
+        ("terrain_profile", plot_terrain_profile(truth, ground, cfg.scenario.sensor_height_m)),
     ]
     paths = []
     for name, fig in figs:

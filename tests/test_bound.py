@@ -66,14 +66,14 @@ def test_bound_on_a_plane_is_the_linear_kalman_filter_with_its_gradient(compiled
     cell = float(np.asarray(params.terrain.spacing_m)[0])
     plane = 400.0 + terrain.plane_heights((rows, cols), cell, slope_north=0.03, slope_east=-0.05)
     params = _with_heights(params, plane)
-    got = engine.posterior_bound(shared, params, schedule).pos_sigma
+    got = engine.posterior_bound(shared, params, schedule, params.terrain).pos_sigma
     flat = shared.epochs.truth
     lat, lon = (np.asarray(a).ravel() for a in (flat.lat, flat.lon))
     gradient = np.asarray(terrain.gradient_bicubic(params.terrain, lat, lon)[0])
     # The gradient used is the plane's: Catmull-Rom reproduces a plane, and the fractal map is
     # a metric grid, so its slope in m/m is the plane's to round-off (measured 1.4e-13).
     np.testing.assert_allclose(gradient, np.broadcast_to([0.03, -0.05], gradient.shape), rtol=1e-9)
-    var = float(engine.terrain_variance(shared, params))
+    var = float(engine.terrain_variance(shared, params, params.terrain))
     # A plane is its own bilinear interpolant: no representation error, R = baro noise^2.
     np.testing.assert_allclose(var, params.baro.noise_sigma**2, rtol=1e-9)
     ref = _numpy_bound(shared, params, schedule, gradient, var)
@@ -82,16 +82,17 @@ def test_bound_on_a_plane_is_the_linear_kalman_filter_with_its_gradient(compiled
     np.testing.assert_allclose(got, ref, rtol=1e-12)
     # The route runs west -> east: the odometer holds the east (along-track) error, the north
     # (cross-track) one grows unaided; the plane's north slope observes it.
-    flat_ground = engine.posterior_bound(shared, _with_heights(params, np.full((rows, cols), 400.0)), schedule)
+    level = _with_heights(params, np.full((rows, cols), 400.0))
+    flat_ground = engine.posterior_bound(shared, level, schedule, level.terrain)
     assert got[-1, 0] < 0.5 * flat_ground.pos_sigma[-1, 0]
 
 
 def test_bound_on_flat_ground_is_the_unaided_bound(compiled):
     shared, params, schedule = compiled
     flat = _with_heights(params, np.full(params.terrain.heights.shape, 400.0))
-    got = engine.posterior_bound(shared, flat, schedule)
+    got = engine.posterior_bound(shared, flat, schedule, flat.terrain)
     off = schedule._replace(epoch=schedule.epoch._replace(terrain=False))
-    unaided = engine.posterior_bound(shared, flat, off)
+    unaided = engine.posterior_bound(shared, flat, off, flat.terrain)
     for a, b in zip(got, unaided):
         np.testing.assert_array_equal(a, b)  # H = 0: the terrain update changes nothing
 

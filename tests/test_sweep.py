@@ -311,8 +311,8 @@ def test_interrupted_sweep_resumes_without_touching_finished_points(base_dir, sw
 
 def _first_point_inputs(base_dir):
     c = load_config(base_dir / "base.toml", ["terrain.sigma_t_m=30.0"])
-    truth, m = tanjax.simulate_truth(c)
-    return c, truth, m
+    world = tanjax.simulate_truth(c)
+    return c, world.truth, world.terrain_map
 
 
 def test_finished_point_of_another_run_is_refused(base_dir, swept, tmp_path):

@@ -8,10 +8,11 @@ measurements z_k = h_k(x_k) + v_k, v_k ~ N(0, R_k), the information matrix obeys
 and any estimator's error covariance is >= J^-1. Here x is the filter's error state, with
 the filter's own model: Phi and Q of `filter.predict` and the H and R of its aids
 (`filter.<aid>_model`), every one evaluated at the truth. A terrain sample measures the
-ground height under the vehicle, h_map(true position) + baro noise: H = -(dh/dN, dh/dE) on
-the position error (the bicubic gradient of the surface the truth drives on), R = the
-barometer's white noise^2 + the map's representation error^2, the mean square of bicubic
-minus bilinear height at the route's samples (the navigator samples the map bilinearly).
+ground height under the vehicle, h_ground(true position) + baro noise: H = -(dh/dN, dh/dE)
+on the position error (the bicubic gradient of the ground the truth drives on), R = the
+barometer's white noise^2 + the mean square of the map's error at the route's samples, the
+ground (bicubic) minus the navigation map (bilinear, as the navigator samples it): its
+representation error and, with a map error, its height error (taken as white).
 The expectation over the Monte Carlo truths is a single term: every track of a run drives
 the one truth trajectory, and H depends on the truth alone, so the bound is one recursion
 per run, run here in covariance form P = J^-1 with the filter's own sequential Joseph update
@@ -46,18 +47,19 @@ def _condition(est: filt.Estimate, lin: filt.Linearized, enabled, params: Params
     return est
 
 
-def terrain_variance(shared: Shared, params: Params):
+def terrain_variance(shared: Shared, params: Params, ground):
     """R of a terrain sample: the barometer's white noise^2 plus the mean square of the map's
-    representation error (bicubic minus bilinear height) at the route's terrain samples."""
+    error at the route's terrain samples, the true ground (bicubic) minus the navigation map
+    (bilinear, as the navigator samples it): its representation error and its height error."""
     truth, on = shared.epochs.truth, shared.epochs.aids.terrain_sample
-    h_true, _ = terrain.height_bicubic(params.terrain, truth.lat, truth.lon)
+    h_true, _ = terrain.height_bicubic(ground, truth.lat, truth.lon)
     h_map, _ = terrain.height(params.terrain, truth.lat, truth.lon)
     square = jnp.where(on, (h_true - h_map) ** 2, 0.0)
     representation = jnp.sum(square) / jnp.maximum(jnp.sum(on), 1)
     return params.baro.noise_sigma**2 + representation
 
 
-def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: EpochShape, terrain_var):
+def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: EpochShape, ground, terrain_var):
     """One filter epoch of the bound: the filter's prediction and aids, linearised at the
     truth, and the terrain sample's information. `est` carries P; its nav is the truth."""
     truth, aids = inputs.truth, inputs.aids
@@ -76,7 +78,7 @@ def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: 
         _, meas = sensors.gps_measure(quiet, params.gps, z, r_user, inputs.t, shape.dt_epoch)
         est = _condition(est, filt.pseudorange_model(est, meas, fp), aids.gps, params)
     if shape.terrain:
-        g, _ = terrain.gradient_bicubic(params.terrain, truth.lat, truth.lon)
+        g, _ = terrain.gradient_bicubic(ground, truth.lat, truth.lon)
         H = jnp.zeros((1, est.P.shape[0])).at[0, :2].set(-g)
         lin = filt.Linearized(jnp.zeros(1), H, jnp.reshape(terrain_var, (1,)), jnp.ones(1, bool))
         est = _condition(est, lin, aids.terrain_sample, params)
@@ -84,14 +86,14 @@ def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: 
 
 
 @partial(jax.jit, static_argnames="schedule")
-def _bound(shared: Shared, params: Params, schedule: Schedule):
+def _bound(shared: Shared, params: Params, schedule: Schedule, ground):
     shape = schedule.epoch
-    terrain_var = terrain_variance(shared, params) if shape.terrain else jnp.zeros(())
+    terrain_var = terrain_variance(shared, params, ground) if shape.terrain else jnp.zeros(())
     by_output = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), shared.epochs)  # [B O, E, ...]
     zero = jnp.zeros(3)
     P0 = jnp.diag(params.filter.init_sigma**2)
     est = filt.Estimate(shared.nav0, zero, zero, jnp.zeros(2), P0)
-    step = lambda e, inputs: (bound_epoch(e, inputs, params, shape, terrain_var), None)
+    step = lambda e, inputs: (bound_epoch(e, inputs, params, shape, ground, terrain_var), None)
 
     def _output(e, inputs):
         e, _ = jax.lax.scan(step, e, inputs)
@@ -101,7 +103,8 @@ def _bound(shared: Shared, params: Params, schedule: Schedule):
     return sigma
 
 
-def posterior_bound(shared: Shared, params: Params, schedule: Schedule) -> BoundRecord:
-    """The PCRB of a run at its output epochs (host arrays [K, 3])."""
-    sigma = np.asarray(_bound(shared, params, schedule))[: schedule.n_outputs]
+def posterior_bound(shared: Shared, params: Params, schedule: Schedule, ground) -> BoundRecord:
+    """The PCRB of a run at its output epochs (host arrays [K, 3]); `ground` is the surface
+    the truth drives on (`World.ground`), `params.terrain` the navigation map."""
+    sigma = np.asarray(_bound(shared, params, schedule, ground))[: schedule.n_outputs]
     return BoundRecord(pos_sigma=sigma[:, 0:3], vel_sigma=sigma[:, 3:6], att_sigma=sigma[:, 6:9])

@@ -25,10 +25,12 @@ from tanjax.engine._step import Params
 
 
 class World(NamedTuple):
-    """What every track of a run shares: the truth trajectory (+ errorless IMU) and the map."""
+    """What every track of a run shares: the truth trajectory (+ errorless IMU), the
+    navigator's map and the ground the truth drives on (the same map when it is perfect)."""
 
     truth: object  # scenario.Truth
-    terrain_map: object  # terrain.TerrainMap
+    terrain_map: object  # terrain.TerrainMap: the navigation map (TERCOM, the bound's R)
+    ground: object  # terrain.TerrainMap: the true ground (the truth, the bound's H)
 
 
 class Results(NamedTuple):
@@ -55,17 +57,19 @@ def load_map(config: Config):
         raise ConfigError(f"{config.source}: {e}") from None
 
 
-def simulate_truth(config: Config, terrain_map=None) -> World:
-    """The config's map (loaded unless given) and the truth trajectory + errorless IMU on it
-    (computed once, shared by all tracks)."""
+def simulate_truth(config: Config, ground=None) -> World:
+    """The config's ground (loaded unless given), the truth trajectory + errorless IMU on it
+    and the navigation map, the ground plus the map error (`terrain.navigation_map`); all
+    computed once, shared by all tracks."""
     from tanjax.scenario import ScenarioError, build_truth
+    from tanjax.terrain import navigation_map
 
-    terrain_map = load_map(config) if terrain_map is None else terrain_map
+    ground = load_map(config) if ground is None else ground
     try:
-        truth = build_truth(config.scenario, terrain_map)
+        truth = build_truth(config.scenario, ground)
     except ScenarioError as e:
         raise ConfigError(f"{config.source}: {e}") from None
-    return World(truth, terrain_map)
+    return World(truth=truth, terrain_map=navigation_map(ground, config.terrain), ground=ground)
 
 
 def build_params(config: Config, terrain_map) -> Params:
@@ -146,7 +150,7 @@ def run(
     seed = config.monte_carlo.seed if seed is None else seed
     world = simulate_truth(config) if world is None else world
     progs, shared, params = compile_tracks(config, world)
-    bound = posterior_bound(shared, params, progs.schedule)
+    bound = posterior_bound(shared, params, progs.schedule, world.ground)
     recorder = Recorder(config, progs.schedule, bound, n_tracks, seed, writer, keep_output)
     chunk_size = config.monte_carlo.chunk_size
     with Progress(n_tracks, progress) as bar:

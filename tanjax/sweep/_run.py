@@ -25,6 +25,7 @@ class _Prepared(NamedTuple):
     schedule: engine.Schedule
     shared: engine.Shared
     params: engine.Params
+    ground: object  # the ground the truth drives on (for the bound)
 
 
 class _Worlds:
@@ -65,7 +66,7 @@ def _prepare(point: Point, worlds: _Worlds) -> _Prepared:
     world = worlds.world(c)
     schedule = engine.make_schedule(c, world.truth, world.terrain_map)
     shared = engine.shared_inputs(c, world.truth, schedule)
-    return _Prepared(point, schedule, shared, engine.build_params(c, world.terrain_map))
+    return _Prepared(point, schedule, shared, engine.build_params(c, world.terrain_map), world.ground)
 
 
 def _shape_key(p: _Prepared):
@@ -111,7 +112,7 @@ def _run_batch(batch, size, paths, on_finished):
         for m in batch:
             own = stack.enter_context(contextlib.ExitStack())  # closed when the point is done
             writer = own.enter_context(io.ResultsWriter(paths[m.point.id], m.point.config, n, seed))
-            bound = engine.posterior_bound(m.shared, m.params, m.schedule)
+            bound = engine.posterior_bound(m.shared, m.params, m.schedule, m.ground)
             recorders.append(engine.Recorder(m.point.config, m.schedule, bound, n, seed, writer, keep_output=False))
             closers.append(own)
         for start, _, out in engine.chunks(progs, shared, params, n, seed, cfg.monte_carlo.chunk_size):

@@ -6,6 +6,7 @@ from tanjax.terrain._config import (
     TerrainError,
     load_file,
     load_terrain,
+    navigation_map,
     open_map,
 )
 from tanjax.terrain._loaders import fill_voids, jacksboro, load_map, load_raster, resample, save_map
@@ -35,6 +36,7 @@ from tanjax.terrain._synthetic import (
     PAPER_TABLE1,
     fractal_heights,
     grid_cells,
+    map_error,
     paper_terrain1,
     paper_terrain2,
     plane_heights,
@@ -59,6 +61,7 @@ __all__ = [
     "gradient",
     "gradient_bicubic",
     "grid_cells",
+    "map_error",
     "grid_coords",
     "height",
     "height_bicubic",
@@ -67,6 +70,7 @@ __all__ = [
     "load_map",
     "load_raster",
     "load_terrain",
+    "navigation_map",
     "map_centre",
     "metric_map",
     "open_map",

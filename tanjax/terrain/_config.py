@@ -3,6 +3,9 @@
 import dataclasses
 from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
+
 from tanjax.terrain import _synthetic as syn
 from tanjax.terrain._loaders import NODATA_MODES, jacksboro, load_map, load_raster, resample
 from tanjax.terrain._map import TerrainMap
@@ -22,7 +25,7 @@ class TerrainError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class TerrainConfig:
-    """Where the map comes from.
+    """Where the map comes from, and the navigation map's error.
 
     source: "jacksboro" (the embedded USGS 3" DEM), "file" (`path`: .h5 / .dt0-2 / .tif),
     synthetic "fractal" (sigma_t_m, correlation_length_m, hurst, anisotropy, seed),
@@ -30,6 +33,11 @@ class TerrainConfig:
     (slope_north, slope_east), or the fixed presets "paper_terrain1" / "paper_terrain2".
     Synthetic maps are square metric grids of `cell_m` cells whose outer cell centres are
     `size_km` apart, centred on (origin_lat_deg, origin_lon_deg), at mean_height_m.
+
+    The map built is the ground the vehicle drives on; the navigator's map is that ground
+    plus the map error (`navigation_map`): white per post (map_error_sigma_m) and spatially
+    correlated (map_error_correlated_sigma_m, correlation map_error_correlation_m), one
+    draw per run (map_error_seed), shared by all tracks. Both zero: a perfect map.
     """
 
     source: str = field(default="jacksboro", metadata={"choices": SOURCES, "doc": "where the map comes from"})
@@ -66,6 +74,17 @@ class TerrainConfig:
     )
     slope_north: float = field(default=0.0, metadata={"min": -2.0, "max": 2.0, "doc": "plane slope dh/dnorth (m/m)"})
     slope_east: float = field(default=0.0, metadata={"min": -2.0, "max": 2.0, "doc": "plane slope dh/deast (m/m)"})
+    map_error_sigma_m: float = field(
+        default=0.0,
+        metadata={"min": 0.0, "max": 1000.0, "doc": "navigation map height error, white per post (1-sigma)"},
+    )
+    map_error_correlated_sigma_m: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 1000.0, "doc": "its spatially correlated part (1-sigma)"}
+    )
+    map_error_correlation_m: float = field(
+        default=1000.0, metadata={"min": 1.0, "max": 1e6, "doc": "correlation length of that part, exp(-r / L)"}
+    )
+    map_error_seed: int = field(default=0, metadata={"min": 0, "doc": "seed of the map error (one map per run)"})
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -134,6 +153,23 @@ def load_terrain(cfg: TerrainConfig, base_dir=None) -> TerrainMap:
     else:  # flat
         a = syn.plane_heights(shape, cfg.cell_m)
     return syn.synthetic_map(a, cfg.cell_m, **anchor)
+
+
+def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
+    """The navigator's map: the ground's heights plus the configured map error
+    (`_synthetic.map_error`); the ground itself when the map is perfect."""
+    if not (cfg.map_error_sigma_m or cfg.map_error_correlated_sigma_m):
+        return ground
+    heights = np.asarray(ground.heights)
+    error = syn.map_error(
+        heights.shape,
+        np.asarray(ground.spacing_m),
+        cfg.map_error_sigma_m,
+        cfg.map_error_correlated_sigma_m,
+        cfg.map_error_correlation_m,
+        cfg.map_error_seed,
+    )
+    return ground._replace(heights=jnp.asarray(heights + error))
 
 
 def open_map(spec, base_dir=None) -> TerrainMap:

@@ -50,10 +50,12 @@ def _centred(n, cell_m):
 
 
 def fractal_heights(shape, cell_m, sigma_t_m, correlation_length_m, hurst=0.8, seed=0, anisotropy=1.0):
-    """Isotropic (anisotropy = 1) fractal terrain by spectral synthesis; see the module doc."""
+    """Isotropic (anisotropy = 1) fractal terrain by spectral synthesis; see the module doc.
+    `cell_m` is the cell size, or its (north, east) sizes for a grid of unequal spacing."""
     rows, cols = shape
-    k_n = 2 * np.pi * np.fft.fftfreq(rows, d=cell_m)[:, None] * (correlation_length_m * anisotropy)
-    k_e = 2 * np.pi * np.fft.fftfreq(cols, d=cell_m)[None, :] * correlation_length_m
+    cell_n, cell_e = np.broadcast_to(np.asarray(cell_m, float), 2)
+    k_n = 2 * np.pi * np.fft.fftfreq(rows, d=cell_n)[:, None] * (correlation_length_m * anisotropy)
+    k_e = 2 * np.pi * np.fft.fftfreq(cols, d=cell_e)[None, :] * correlation_length_m
     s = (1.0 + k_n**2 + k_e**2) ** -(hurst + 1.0)
     s[0, 0] = 0.0
     amp = sigma_t_m * np.sqrt(rows * cols * s / s.sum())
@@ -152,3 +154,15 @@ def paper_terrain2(
     n = grid_cells(PAPER_SIZE_KM, PAPER_CELL_M)
     anomaly = fractal_heights((n, n), PAPER_CELL_M, 1.0, 2500.0, hurst=0.8, seed=3, anisotropy=1.375)
     return _paper_map(anomaly, 44.08, origin_lat_deg, origin_lon_deg, mean_height_m)
+
+
+def map_error(shape, spacing_m, white_sigma_m, correlated_sigma_m, correlation_m, seed=0):
+    """A navigation map's height error [rows, cols] (m): white noise of white_sigma_m per map
+    post plus a spatially correlated field of correlated_sigma_m with the exponential
+    correlation exp(-r / correlation_m) (the H = 1/2 Matern field of `fractal_heights`),
+    on a grid of (north, east) `spacing_m`; the two parts from independent seeded streams."""
+    white_seed, field_seed = np.random.SeedSequence(seed).spawn(2)
+    error = white_sigma_m * np.random.default_rng(white_seed).standard_normal(shape)
+    if correlated_sigma_m > 0:
+        error += fractal_heights(shape, spacing_m, correlated_sigma_m, correlation_m, hurst=0.5, seed=field_seed)
+    return error
