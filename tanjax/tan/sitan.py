@@ -1,0 +1,272 @@
+"""SITAN (Hostetler & Andreas, IEEE TAC 28(3), 1983): Kalman updates of the navigation filter
+with every terrain sample, the map linearised stochastically, and a bank of parallel
+filters for acquisition. One track per call (the engine vmaps); sizes are static
+(`SitanParams`).
+
+Stochastic linearisation (`plane_fit`). Over the filter's horizontal position uncertainty
+the map is replaced by its weighted least-squares plane: the map heights at the points
+p^ + L u_ij, u_ij on an m x m grid over [-k, k]^2 and L the Cholesky factor of the N/E
+position covariance (widened to at least `min_span_m` per axis: a converged filter still
+sees the slope of its cells), weighted by the prior density w_ij ∝ exp(-|u_ij|^2 / 2), fit
+
+    h(p) ≈ a + g^T (p - p^),     sigma_fit^2 = sum w r^2 / sum w   (the fit's residual r),
+
+a the mean height and g the mean slope over the uncertainty; sigma_fit^2 is the
+linearisation error. Unlike the point gradient, the plane does not chase the slope of a
+single cell, and its error is counted.
+
+Tracking (`tracking_measurement`). A terrain sample z (barometric height, its lag removed,
+minus the sensor height, as for TERCOM) is the scalar measurement
+
+    residual = a - z = g^T dp_NE + v,   R = sigma_baro^2 + sigma_fit^2 + sigma_map^2,
+
+H = (g_N, g_E) on the filter's position error (estimate minus truth). It is applied only
+when the plane carries information, g^T P_NE g >= min_information R: on flat ground never.
+
+Acquisition (`bank_*`). M = b^2 reduced-order filters of the N/E position are seeded on a
+b x b grid over the +-bank_sigma_k ellipse of the filter's position covariance P, each with
+the covariance (bank_sigma_k / (b - 1))^2 P of its share of it. Each member runs the tracking
+update about its own position, and accumulates the log-likelihood of its innovations,
+log w += log N(nu; 0, S). The bank collapses when the best member, together with the
+members that converged onto its position (within the 99 % gate), holds `collapse_weight` of
+the normalised weight; the winner's terrain information is handed to the filter as a N/E fix in
+information form, R^-1 = P_post^-1 - P_seed^-1, z = R (P_post^-1 m_post - P_seed^-1 m_seed)
+(its seed is its prior: the filter's own prior is not counted twice). While members tie, as
+on terrain that repeats itself, nothing is handed over.
+
+Lock monitor (`lock_update`). The mean normalised innovation squared nu^2 / S of the last
+`lock_window` tracking updates; above `lock_nis_max` the track has lost lock and the caller
+re-seeds the bank.
+"""
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from tanjax import earth, terrain
+from tanjax.filter import Linearized
+
+
+@dataclass(frozen=True)
+class SitanConfig:
+    """The `[sitan]` section: the stochastic linearisation, the bank and the lock monitor."""
+
+    plane_points: int = field(default=5, metadata={"min": 3, "max": 15, "doc": "plane-fit points per axis"})
+    plane_sigma_k: float = field(
+        default=2.0, metadata={"min": 0.5, "max": 5.0, "doc": "the plane spans +-k sigma of the position covariance"}
+    )
+    min_span_m: float = field(
+        default=30.0, metadata={"min": 1.0, "max": 1e4, "doc": "least half-span of the plane fit per axis (a map cell)"}
+    )
+    map_height_sigma_m: float = field(default=0.0, metadata={"min": 0.0, "max": 1000.0, "doc": "map height 1-sigma"})
+    min_information: float = field(
+        default=0.05, metadata={"min": 0.0, "max": 100.0, "doc": "apply an update when g^T P g >= this x R"}
+    )
+    bank_side: int = field(default=6, metadata={"min": 2, "max": 16, "doc": "bank of bank_side^2 members"})
+    bank_sigma_k: float = field(
+        default=3.0, metadata={"min": 0.5, "max": 6.0, "doc": "the bank covers +-k sigma of the position covariance"}
+    )
+    collapse_weight: float = field(
+        default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "normalised weight at which the bank collapses"}
+    )
+    lock_window: int = field(default=20, metadata={"min": 2, "max": 1000, "doc": "tracking updates in the NIS window"})
+    lock_nis_max: float = field(
+        default=3.0, metadata={"min": 1.0, "max": 100.0, "doc": "mean NIS above which the lock is lost"}
+    )
+
+    def __post_init__(self):
+        for f in self.__dataclass_fields__.values():
+            meta, value = f.metadata, getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and meta["min"] <= value <= meta["max"]):
+                raise ValueError(f"sitan.{f.name} = {value!r}: expected a number in {meta['min']} .. {meta['max']}")
+
+    def params(self, baro_noise_sigma_m) -> "SitanParams":
+        return SitanParams(
+            plane_points=int(self.plane_points),
+            plane_sigma_k=float(self.plane_sigma_k),
+            min_span_m=float(self.min_span_m),
+            measurement_var=float(baro_noise_sigma_m**2 + self.map_height_sigma_m**2),
+            min_information=float(self.min_information),
+            bank_side=int(self.bank_side),
+            bank_sigma_k=float(self.bank_sigma_k),
+            collapse_weight=float(self.collapse_weight),
+            lock_window=int(self.lock_window),
+            lock_nis_max=float(self.lock_nis_max),
+        )
+
+
+class SitanParams(NamedTuple):
+    """Static SI parameters (hashable: they select the compiled program)."""
+
+    plane_points: int
+    plane_sigma_k: float
+    min_span_m: float
+    measurement_var: float  # baro white noise^2 + map height^2 (m^2)
+    min_information: float
+    bank_side: int
+    bank_sigma_k: float
+    collapse_weight: float
+    lock_window: int
+    lock_nis_max: float
+
+
+class Plane(NamedTuple):
+    """The map's least-squares plane over a position uncertainty."""
+
+    height: jax.Array  # a (m), at the centre of the fit
+    slope: jax.Array  # g [2] = (dh/dN, dh/dE) (m/m)
+    residual_var: jax.Array  # sigma_fit^2 (m^2)
+
+
+class Bank(NamedTuple):
+    """M reduced-order filters of the N/E position: member i believes the true position is
+    the INS position moved by `correction[i]` (m, N/E), with covariance `P[i]`."""
+
+    correction: jax.Array  # [M, 2]
+    P: jax.Array  # [M, 2, 2]
+    seed_correction: jax.Array  # [M, 2] each member's prior (its seed)
+    seed_P: jax.Array  # [M, 2, 2]
+    log_weight: jax.Array  # [M] accumulated innovation log-likelihood
+
+
+class LockMonitor(NamedTuple):
+    """The normalised innovations squared of the last `lock_window` tracking updates."""
+
+    nis: jax.Array  # [W] ring buffer
+    count: jax.Array  # () updates seen (int)
+
+
+def _widened_cholesky(P_ne, min_span_m, k):
+    """Cholesky factor of the N/E covariance, each axis widened so that k sigma >= min_span_m."""
+    floor = (min_span_m / k) ** 2
+    return jnp.linalg.cholesky(P_ne + jnp.diag(jnp.maximum(floor - jnp.diag(P_ne), 0.0)))
+
+
+def plane_fit(terrain_map: terrain.TerrainMap, lat, lon, P_ne, params: SitanParams) -> Plane:
+    """The weighted least-squares plane of the map over N(position, P_ne) (see the module doc)."""
+    m, k = params.plane_points, params.plane_sigma_k
+    u = jnp.linspace(-k, k, m)
+    U = jnp.stack(jnp.meshgrid(u, u, indexing="ij"), axis=-1).reshape(-1, 2)  # [m^2, 2]
+    d = U @ _widened_cholesky(P_ne, params.min_span_m, k).T  # N/E offsets (m)
+    lat_p, lon_p, _ = earth.ned_offset_to_geodetic(lat, lon, 0.0, jnp.concatenate([d, jnp.zeros((m * m, 1))], 1))
+    h, _ = terrain.height(terrain_map, lat_p, lon_p)
+    w = jnp.exp(-0.5 * jnp.sum(U**2, axis=1))
+    w = w / jnp.sum(w)
+    A = jnp.concatenate([jnp.ones((m * m, 1)), d], axis=1)  # h - h0 ≈ (a - h0) + g^T d
+    Aw = A * w[:, None]
+    h0 = jnp.mean(h)  # centred: level ground gives a slope of exactly zero
+    coef = jnp.linalg.solve(A.T @ Aw, Aw.T @ (h - h0))
+    r = h - h0 - A @ coef
+    return Plane(height=h0 + coef[0], slope=coef[1:], residual_var=jnp.sum(w * r**2))
+
+
+def tracking_measurement(plane: Plane, z, n_states, params: SitanParams) -> Linearized:
+    """The terrain sample z (m) as the filter's scalar measurement about the plane."""
+    H = jnp.zeros((1, n_states)).at[0, :2].set(plane.slope)
+    R = jnp.reshape(params.measurement_var + plane.residual_var, (1,))
+    return Linearized(residual=jnp.reshape(plane.height - z, (1,)), H=H, R=R, valid=jnp.ones(1, bool))
+
+
+def informative(plane: Plane, P_ne, params: SitanParams):
+    """Whether the plane carries information: g^T P g >= min_information R."""
+    R = params.measurement_var + plane.residual_var
+    return plane.slope @ P_ne @ plane.slope >= params.min_information * R
+
+
+# --- the bank ------------------------------------------------------------------------
+
+
+def bank_init(P_ne, params: SitanParams) -> Bank:
+    """Members on a b x b grid over the +-bank_sigma_k ellipse of P_ne, each with its share
+    (bank_sigma_k / (b - 1))^2 P_ne of the covariance, equal weights."""
+    b, k = params.bank_side, params.bank_sigma_k
+    u = jnp.linspace(-k, k, b)
+    U = jnp.stack(jnp.meshgrid(u, u, indexing="ij"), axis=-1).reshape(-1, 2)
+    correction = U @ jnp.linalg.cholesky(P_ne).T
+    P = jnp.broadcast_to((k / (b - 1)) ** 2 * P_ne, (b * b, 2, 2))
+    return Bank(correction, P, correction, P, jnp.zeros(b * b))
+
+
+def bank_predict(bank: Bank, Q_ne) -> Bank:
+    """The growth Q_ne of the position error over an interval, for every member (the seeds
+    grow with them, so the hand-over's information gain stays that of the terrain)."""
+    return bank._replace(P=bank.P + Q_ne, seed_P=bank.seed_P + Q_ne)
+
+
+def _member_update(correction, P, terrain_map, lat, lon, z, params):
+    """One member's tracking update about its own position: (correction, P, log-likelihood)."""
+    d = jnp.concatenate([correction, jnp.zeros(1)])
+    lat_i, lon_i, _ = earth.ned_offset_to_geodetic(lat, lon, 0.0, d)
+    plane = plane_fit(terrain_map, lat_i, lon_i, P, params)
+    g = plane.slope
+    S = g @ P @ g + params.measurement_var + plane.residual_var
+    nu = plane.height - z  # the member's position minus the truth, seen through the plane
+    K = P @ g / S
+    correction = correction - K * nu  # closed loop: remove the estimated error
+    P = P - jnp.outer(K, g @ P)
+    return correction, 0.5 * (P + P.T), -0.5 * (nu**2 / S + jnp.log(2 * jnp.pi * S))
+
+
+def bank_update(bank: Bank, terrain_map: terrain.TerrainMap, lat, lon, z, params: SitanParams, enabled=True) -> Bank:
+    """Every member's tracking update with the terrain sample z at the INS position (lat, lon)."""
+    correction, P, loglik = jax.vmap(_member_update, (0, 0, None, None, None, None, None))(
+        bank.correction, bank.P, terrain_map, lat, lon, z, params
+    )
+    new = bank._replace(correction=correction, P=P, log_weight=bank.log_weight + loglik)
+    return jax.tree.map(lambda a, b: jnp.where(enabled, a, b), new, bank)
+
+
+def bank_weights(bank: Bank):
+    """The members' normalised weights [M]."""
+    return jax.nn.softmax(bank.log_weight)
+
+
+class BankFix(NamedTuple):
+    """The collapse of a bank: the winner's terrain information as a N/E fix of the INS."""
+
+    collapsed: jax.Array  # () bool: one member's weight reached collapse_weight
+    best: jax.Array  # () int: the winner
+    correction: jax.Array  # [2] the fix: INS position + correction (m, N/E)
+    R: jax.Array  # [2, 2]
+
+
+_AGREE_CHI2 = 9.21  # chi2 with 2 degrees of freedom, 99 %: two members estimate one position
+
+
+def bank_fix(bank: Bank, params: SitanParams) -> BankFix:
+    """The collapse test and the winner's information gain (see the module doc). Members that
+    converged onto the winner's position (their corrections within the 99 % gate of the sum
+    of their covariances) count with it: the test is on that group's weight."""
+    w = bank_weights(bank)
+    best = jnp.argmax(w)
+    d = bank.correction - bank.correction[best]
+    gate = jnp.einsum("mi,mi->m", d, jnp.linalg.solve(bank.P + bank.P[best], d[..., None])[..., 0])
+    group = jnp.sum(jnp.where(gate <= _AGREE_CHI2, w, 0.0))
+    inv_post, inv_seed = jnp.linalg.inv(bank.P[best]), jnp.linalg.inv(bank.seed_P[best])
+    info = inv_post - inv_seed
+    R = jnp.linalg.inv(info)
+    z = R @ (inv_post @ bank.correction[best] - inv_seed @ bank.seed_correction[best])
+    positive = jnp.all(jnp.linalg.eigvalsh(info) > 0)
+    return BankFix(collapsed=(group >= params.collapse_weight) & positive, best=best, correction=z, R=R)
+
+
+# --- the lock monitor ------------------------------------------------------------------
+
+
+def lock_init(params: SitanParams) -> LockMonitor:
+    return LockMonitor(nis=jnp.zeros(params.lock_window), count=jnp.zeros((), jnp.int32))
+
+
+def lock_update(monitor: LockMonitor, nis, applied) -> LockMonitor:
+    """Record the NIS of a tracking update that was applied."""
+    slot = monitor.count % monitor.nis.shape[0]
+    new = LockMonitor(nis=monitor.nis.at[slot].set(nis), count=monitor.count + 1)
+    return jax.tree.map(lambda a, b: jnp.where(applied, a, b), new, monitor)
+
+
+def lock_lost(monitor: LockMonitor, params: SitanParams):
+    """A full window whose mean NIS exceeds lock_nis_max: the tracking filter has lost lock."""
+    return (monitor.count >= params.lock_window) & (jnp.mean(monitor.nis) > params.lock_nis_max)

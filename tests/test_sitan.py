@@ -1,0 +1,129 @@
+"""SITAN (tanjax.tan.sitan): the stochastic linearisation and tracking update against a linear
+Kalman update on a plane, no update on flat ground, and the acquisition bank on a map with
+one distinct feature and on a map that repeats itself."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tanjax import earth, ins, sensors, terrain
+from tanjax import filter as filt
+from tanjax.tan import sitan
+from tanjax.terrain._roughness import map_centre
+
+CELL = 30.0
+N = 201  # 6 km square maps
+PARAMS = sitan.SitanConfig().params(baro_noise_sigma_m=0.5)
+FP = filt.filter_params(
+    filt.FilterConfig(),
+    sensors.ImuConfig(grade="paper_low").params(),
+    sensors.BaroConfig().params(),
+    sensors.OdometerConfig().params(),
+    sensors.GpsConfig().params(),
+)
+
+
+def _map(heights):
+    return terrain.synthetic_map(heights, CELL)
+
+
+def _estimate(lat, lon, P):
+    nav = ins.NavState(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(400.0), jnp.array([0.0, 20.0, 0.0]), jnp.eye(3))
+    return filt.Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P)
+
+
+def test_tracking_update_on_a_plane_is_the_linear_kalman_update():
+    slope = np.array([0.04, -0.07])
+    m = _map(terrain.plane_heights((N, N), CELL, *slope))
+    lat, lon = (float(x) for x in map_centre(m))
+    P = jnp.diag(jnp.asarray(np.r_[40.0**2, 25.0**2, np.full(15, 0.01)]))
+    plane = sitan.plane_fit(m, lat, lon, P[:2, :2], PARAMS)
+    # The plane is its own least-squares plane and bilinear interpolant: slope, height and
+    # a zero fit residual to round-off (heights of ~400 m: 1e-12 relative).
+    np.testing.assert_allclose(plane.slope, slope, rtol=1e-9)
+    np.testing.assert_allclose(plane.height, float(terrain.height(m, lat, lon)[0]), rtol=1e-12)
+    assert float(plane.residual_var) < 1e-18
+    z = float(plane.height) - 3.0  # the terrain reads 3 m lower: the estimate is uphill of the truth
+    lin = sitan.tracking_measurement(plane, z, 17, PARAMS)
+    est, info = filt.error_update(_estimate(lat, lon, P), lin, True, FP)
+    assert bool(info.accepted)
+    # The linear Kalman update with H = (g, 0, ...), R = sigma^2 + sigma_fit^2, residual
+    # a - z (NumPy, standard form; the filter's Joseph form agrees to round-off).
+    H = np.r_[np.asarray(plane.slope), np.zeros(15)]
+    Pn = np.asarray(P)
+    S = H @ Pn @ H + PARAMS.measurement_var + float(plane.residual_var)
+    K = Pn @ H / S
+    np.testing.assert_allclose(np.asarray(est.P), Pn - np.outer(K, H @ Pn), rtol=1e-12, atol=1e-12)
+    moved = earth.geodetic_to_ned_offset(lat, lon, 400.0, est.nav.lat, est.nav.lon, est.nav.h)
+    # The estimate moves by -K (a - z) (closed loop), to the first-order geodetic offsets.
+    np.testing.assert_allclose(np.asarray(moved)[:2], -K[:2] * 3.0, rtol=1e-9)
+
+
+def test_flat_ground_gives_no_update():
+    m = _map(np.zeros((N, N)))
+    lat, lon = (float(x) for x in map_centre(m))
+    P = jnp.diag(jnp.array([100.0**2, 100.0**2]))
+    plane = sitan.plane_fit(m, lat, lon, P, PARAMS)
+    assert np.all(np.asarray(plane.slope) == 0.0)
+    assert not bool(sitan.informative(plane, P, PARAMS))
+
+
+def _drive(m, offset_ne, n=120, seed=0):
+    """Terrain samples along an eastward line through the map centre (one per cell), the INS
+    displaced from the truth by offset_ne (m); -> (INS lat [n], lon [n], z [n])."""
+    lat0, lon0 = (float(x) for x in map_centre(m))
+    east = (np.arange(n) - n / 2) * CELL
+    d = np.stack([np.zeros(n), east, np.zeros(n)], axis=1)
+    lat_t, lon_t, _ = earth.ned_offset_to_geodetic(lat0, lon0, 0.0, jnp.asarray(d))
+    z = np.asarray(terrain.height_bicubic(m, lat_t, lon_t)[0])
+    z = z + 0.5 * np.random.default_rng(seed).standard_normal(n)  # baro white noise
+    d_ins = d + np.r_[offset_ne, 0.0]
+    lat_i, lon_i, _ = earth.ned_offset_to_geodetic(lat0, lon0, 0.0, jnp.asarray(d_ins))
+    return np.asarray(lat_i), np.asarray(lon_i), z
+
+
+def _run_bank(m, offset_ne, P_ne):
+    bank = sitan.bank_init(jnp.asarray(P_ne), PARAMS)
+    lat, lon, z = _drive(m, offset_ne)
+    step = jax.jit(lambda b, x: (sitan.bank_update(b, m, x[0], x[1], x[2], PARAMS), None))
+    bank, _ = jax.lax.scan(step, bank, jnp.stack([lat, lon, z], axis=1))
+    return bank
+
+
+def test_bank_collapses_onto_the_member_nearest_the_truth():
+    """One distinct feature in flat land, a hill with a lower shoulder: the eastward track
+    crosses its flank (the hill's centre 250 m north of it, which alone would leave the
+    mirror track 500 m north as likely), the shoulder 300 m south. The INS is 5 cells
+    (150 m) north-east of the truth: the bank (+-3 sigma of 100 m) collapses onto the member
+    seeded nearest the true correction, and its fix is within 3 sigma of the truth."""
+    north, east = ((np.arange(N) - N // 2)[:, None] * CELL, (np.arange(N) - N // 2)[None, :] * CELL)
+    bump = lambda n0, e0, width: np.exp(-((north - n0) ** 2 + (east - e0) ** 2) / (2 * width**2))
+    hill = 60.0 * bump(250.0, -300.0, 250.0) + 25.0 * bump(-300.0, 300.0, 200.0)
+    m = _map(hill)
+    offset = np.array([150.0 / np.sqrt(2)] * 2)  # INS minus truth
+    bank = _run_bank(m, offset, np.diag([100.0**2, 100.0**2]))
+    fix = sitan.bank_fix(bank, PARAMS)
+    assert bool(fix.collapsed)
+    nearest = int(np.argmin(np.linalg.norm(np.asarray(bank.seed_correction) + offset, axis=1)))
+    assert int(fix.best) == nearest
+    err = np.asarray(fix.correction) + offset  # the fix's position minus the truth
+    assert err @ np.linalg.solve(np.asarray(fix.R), err) < 3.0**2 * 2
+
+
+@pytest.mark.parametrize("north_offset", [0.0, 120.0])
+def test_bank_does_not_collapse_while_the_candidates_tie(north_offset):
+    """North-south ridges (constant along north, rough across): driving east, members that
+    differ only by their north correction see the same terrain and tie, and the group that
+    agrees with the best one stays far below collapse_weight: nothing is handed over."""
+    m = _map(terrain.ridge_heights((N, N), CELL, 40.0, 1500.0, hurst=1.0, seed=3))
+    bank = _run_bank(m, np.array([north_offset, 60.0]), np.diag([100.0**2, 100.0**2]))
+    w = np.asarray(sitan.bank_weights(bank)).reshape(PARAMS.bank_side, PARAMS.bank_side)
+    assert not bool(sitan.bank_fix(bank, PARAMS).collapsed)
+    # Members of one column tie up to the geodetic conversion of their offsets (a member's
+    # east offset becomes a longitude at its own latitude, so the profiles it samples differ
+    # by millimetres): measured 0.45 % apart in weight; allow 2 %.
+    column = w[:, np.argmax(w.sum(axis=0))]
+    assert column.max() <= 1.02 * column.min()
+    # The east correction is found: the column of members nearest 60 m east holds the mass.
+    assert w.sum(axis=0).max() > 0.9
