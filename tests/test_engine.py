@@ -53,13 +53,15 @@ def test_progress_advances_with_simulated_time(small_config, small_truth, monkey
     monkeypatch.setattr(engine.Progress, "update", lambda self, n: steps.append(n))
     small = small_config.replace(monte_carlo=dataclasses.replace(small_config.monte_carlo, chunk_size=2))
     res = _run(small, small_truth, n_tracks=5, progress=True)  # 2 chunks of 2 x 2, the last one short
-    n_blocks = engine.make_schedule(small, *small_truth).n_blocks
+    n_blocks = engine.make_schedule(small, small_truth.truth, small_truth.terrain_map).n_blocks
     assert n_blocks > 1 and len(steps) == 2 * len(jax.devices()) * n_blocks
     assert sum(steps) == pytest.approx(5) and res.n_tracks == 5
 
 
 def test_second_run_of_the_same_shape_does_not_retrace(reference, small_config, small_truth):
-    progs = engine.programs(engine.make_schedule(small_config, *small_truth), small_config.tercom.params())
+    progs = engine.programs(
+        engine.make_schedule(small_config, small_truth.truth, small_truth.terrain_map), small_config.tercom.params()
+    )
     before = progs.block._cache_size()  # one entry per device and chunk shape run so far
     again = _run(small_config, small_truth, seed=99)  # new keys, same shapes
     assert progs.block._cache_size() == before
