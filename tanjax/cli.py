@@ -95,22 +95,37 @@ def cmd_report(args):
     rows = [(str(p), s) for p, s in zip(args.results, loaded)]
     print(report.csv(rows) if args.csv else report.table(rows))
     if args.figures:
-        written = report.figures(args.results, args.figures)
+        written = report.figures(args.results, _figures_dir(args.figures))
         for w in written:
             print(f"wrote {w}")
     return 0
 
 
+def _figures_dir(path):
+    """Check that figures can be written into the directory `path` before any work is done."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--figures {path}: is not a directory")
+    return p
+
+
 def cmd_scenario(args):
     import tanjax
-    from tanjax import io, scenario
+    from tanjax import io, plots, scenario
 
+    if not (args.out or args.figures):
+        raise UsageError("scenario: give --out TRUTH.h5 and/or --figures DIR")
     config = _load(args)
-    out = _out_path(args.out)
+    out = _out_path(args.out) if args.out else None
+    figures = _figures_dir(args.figures) if args.figures else None
     truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
-    io.write_truth(out, truth, config.text)
     print(scenario.scenario_summary(truth, terrain_map, config.scenario.sensor_height_m).describe())
-    print(f"wrote {out} ({truth.f_b.shape[0]} IMU samples at {1 / float(truth.dt):g} Hz)")
+    if out:
+        io.write_truth(out, truth, config.text)
+        print(f"wrote {out} ({truth.f_b.shape[0]} IMU samples at {1 / float(truth.dt):g} Hz)")
+    if figures:
+        for path in plots.scenario_figures(truth, terrain_map, config.scenario, figures):
+            print(f"wrote {path}")
     return 0
 
 
@@ -159,9 +174,10 @@ def parser():
     p.add_argument("--sweep", metavar="DIR", help="report a sweep directory")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("scenario", help="build the truth trajectory and errorless IMU")
+    p = sub.add_parser("scenario", help="build the truth trajectory and errorless IMU; draw the route")
     p.add_argument("config")
-    p.add_argument("--out", required=True, help="truth file (HDF5)")
+    p.add_argument("--out", help="truth file (HDF5)")
+    p.add_argument("--figures", metavar="DIR", help="draw the route on the map, the pitch and the terrain profile")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     p.set_defaults(func=cmd_scenario)
 

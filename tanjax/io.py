@@ -146,6 +146,7 @@ class ResultsWriter:
         a = self._file.attrs
         a["format"], a["version"] = RESULTS_FORMAT, RESULTS_VERSION
         a["config"], a["seed"], a["n_tracks"] = self.config.text, self.seed, self.n_tracks
+        a["config_dir"] = str(Path(self.config.base_dir).resolve())  # where a relative terrain.path starts
         a["tanjax_version"] = tanjax.__version__
         return self
 
@@ -220,6 +221,63 @@ class ResultsFile(NamedTuple):
     summary: "metrics.Summary"
     config_text: str
     seed: int
+    track: np.ndarray  # [N] the track indices read (a run's track i has key fold_in(seed, i))
+    config_dir: str  # the directory of the config file the run read ("." in files without it)
+
+    def config(self):
+        """The run's Config, rebuilt from the stored TOML text (relative paths from config_dir)."""
+        import tomllib
+
+        from tanjax.config import from_dict
+
+        return from_dict(tomllib.loads(self.config_text), source="(stored config)", base_dir=self.config_dir)
+
+    def to_xarray(self):
+        """The results as an xarray.Dataset: dimensions track / time / axis (north, east, down)
+        and fix / axis_ne / check for the TERCOM fixes, units in each variable's attrs."""
+        try:
+            import xarray as xr
+        except ImportError:
+            raise ModuleNotFoundError(
+                "to_xarray needs xarray: pip install 'tanjax[analysis]' (or pip install xarray)"
+            ) from None
+        tka, units = ("track", "time", "axis"), {"pos": "m", "vel": "m/s", "att": "rad"}
+        data = {}
+        for name, field in _SERIES.items():
+            kind, quantity = name.split("/")
+            long = {"error": "estimate minus truth", "sigma": "filter 1-sigma"}[kind]
+            data[field] = (
+                tka,
+                getattr(self, field),
+                {"units": units[field[:3]], "long_name": f"{quantity} {long}"},
+            )
+        data["converged"] = ("track", self.converged, {"long_name": "converged (divergence rule)"})
+        data["fix_accepted"] = (("track", "fix"), self.fix_accepted, {"long_name": "TERCOM fix used by the filter"})
+        data["fix_err"] = (
+            ("track", "fix", "axis_ne"),
+            self.fix_err,
+            {"units": "m", "long_name": "TERCOM fix minus truth (NaN where not used)"},
+        )
+        data["fix_checks"] = (("track", "fix", "check"), self.fix_checks, {"long_name": "TERCOM acceptance checks"})
+        s = self.summary
+        attrs = {
+            "config": self.config_text,
+            "seed": self.seed,
+            "n_tracks": s.n_tracks,
+            "n_converged": s.n_converged,
+            "cep50_m": s.cep50_m,
+            "cep90_m": s.cep90_m,
+            "window_s": np.asarray(s.window_s),
+        }
+        coords = {
+            "track": self.track,
+            "time": ("time", self.time_s, {"units": "s"}),
+            "axis": ["north", "east", "down"],
+            "fix": ("fix", self.fix_time_s, {"units": "s", "long_name": "fix attempt time"}),
+            "axis_ne": ["north", "east"],
+            "check": list(tan.TercomChecks._fields),
+        }
+        return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def _summary(f):
@@ -256,4 +314,6 @@ def read_results(path, tracks=slice(None)) -> ResultsFile:
             summary=_summary(f),
             config_text=str(f.attrs["config"]),
             seed=int(f.attrs["seed"]),
+            track=np.arange(int(f.attrs["n_tracks"]))[tracks],
+            config_dir=str(f.attrs.get("config_dir", ".")),
         )

@@ -1,9 +1,11 @@
 """Figures (matplotlib, no pyplot: Agg-backed Figures that show inline in notebooks and
 save headless; a function given an Axes draws into it).
 
-Scenario figures: the trajectory over the hillshaded map with its waypoints (drawn by
-`tanjax.terrain.plot_terrain`), the pitch angle over time (paper Fig. 8) and the terrain
-profile under the track (paper Fig. 7).
+Scenario figures: the route over the hillshaded map with its numbered waypoints, the pitch
+angle over time (paper Fig. 8) and the terrain profile under the track (paper Fig. 7).
+Results figures: the map view of a run (estimated tracks, diverged ones highlighted, and
+every TERCOM fix attempt coloured by its outcome, with a zoom where the tracks spread
+most), the CEP histogram (Fig. 4) and the error envelopes (Figs. 5, 6, 9, 10).
 """
 
 from pathlib import Path
@@ -11,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from tanjax import terrain
+from tanjax import earth, metrics, tan, terrain
 from tanjax.scenario import ScenarioConfig, Truth, waypoints_geodetic
 
 
@@ -22,10 +24,89 @@ def _axes(ax, figsize=(7.0, 4.0)):
     return fig, fig.add_subplot()
 
 
-def plot_trajectory(truth: Truth, terrain_map: terrain.TerrainMap, path, waypoints=None, title="trajectory"):
-    """Save the truth track over the hillshaded map; `waypoints` = (lat, lon) radian arrays."""
-    terrain.plot_terrain(terrain_map, path, track=(truth.lat, truth.lon), waypoints=waypoints, title=title)
-    return Path(path)
+def _nice_length(x):
+    """The largest 1, 2 or 5 x 10^k not above x (> 0)."""
+    k = 10.0 ** np.floor(np.log10(x))
+    return max(m * k for m in (1, 2, 5) if m * k <= x)
+
+
+def _scale_bar(ax, lat_deg):
+    """A north-up scale bar in the lower left, about a fifth of the axes' width."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    deg_per_m = np.rad2deg(1.0 / (float(earth.radii(np.deg2rad(lat_deg))[1]) * np.cos(np.deg2rad(lat_deg))))
+    x0, x1 = ax.get_xlim()
+    length_m = _nice_length(0.2 * (x1 - x0) / deg_per_m)
+    label = f"{length_m / 1000:g} km" if length_m >= 1000 else f"{length_m:g} m"
+    bar = AnchoredSizeBar(
+        ax.transData, length_m * deg_per_m, label, "lower left", pad=0.4, frameon=True, size_vertical=0
+    )
+    bar.patch.set_alpha(0.7)
+    ax.add_artist(bar)
+
+
+def _draw_route(ax, truth: Truth, waypoints=None, arrows=0):
+    """The truth route (black on a white halo), its start and end, numbered waypoints and
+    `arrows` direction arrows along it."""
+    lat, lon = np.rad2deg(np.asarray(truth.lat)), np.rad2deg(np.asarray(truth.lon))
+    ax.plot(lon, lat, color="white", lw=3.0, alpha=0.8, zorder=3)
+    ax.plot(lon, lat, color="black", lw=1.2, zorder=3, label="truth route")
+    ax.plot(lon[0], lat[0], "^", color="white", mec="black", ms=8, zorder=5, label="start")
+    for i in np.linspace(0, lat.size - 1, arrows + 2)[1:-1].astype(int):
+        j = min(i + max(1, lat.size // 200), lat.size - 1)
+        ax.annotate(
+            "",
+            (lon[j], lat[j]),
+            (lon[i], lat[i]),
+            zorder=4,
+            arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.2},
+        )
+    if waypoints is not None:
+        wlat, wlon = (np.rad2deg(np.asarray(a)) for a in waypoints)
+        ax.plot(wlon, wlat, "o", color="yellow", mec="black", ms=6, zorder=5, label="waypoints")
+        for i, (y, x) in enumerate(zip(wlat, wlon)):
+            ax.annotate(str(i), (x, y), xytext=(4, 4), textcoords="offset points", fontsize=8, zorder=6)
+
+
+def _limits(ax, lat_deg, lon_deg, terrain_map, margin=0.15, min_half_m=1000.0, min_aspect=0.5):
+    """Axes limits around the points (NaN ignored): padded by `margin` of their extent, at
+    least `min_half_m` half-size, the short side at least `min_aspect` of the long one (in
+    metres), and kept on the map (shifted onto it where the window fits)."""
+    s, n, w, e = terrain.bounds_deg(terrain_map)
+    r_m, r_n = (float(r) for r in earth.radii(np.deg2rad(0.5 * (s + n))))
+    m_per_deg = np.deg2rad([r_m, r_n * np.cos(np.deg2rad(0.5 * (s + n)))])
+    lo = np.array([np.nanmin(lat_deg), np.nanmin(lon_deg)])
+    hi = np.array([np.nanmax(lat_deg), np.nanmax(lon_deg)])
+    half_m = np.maximum((0.5 + margin) * (hi - lo) * m_per_deg, min_half_m)
+    half_m = np.maximum(half_m, min_aspect * half_m.max())
+    centre, half = 0.5 * (lo + hi), half_m / m_per_deg
+    edges_lo, edges_hi = np.array([s, w]), np.array([n, e])
+    centre = np.clip(
+        centre,
+        np.minimum(edges_lo + half, 0.5 * (edges_lo + edges_hi)),
+        np.maximum(edges_hi - half, 0.5 * (edges_lo + edges_hi)),
+    )
+    lim_lo, lim_hi = np.maximum(centre - half, edges_lo), np.minimum(centre + half, edges_hi)
+    ax.set_ylim(lim_lo[0], lim_hi[0])
+    ax.set_xlim(lim_lo[1], lim_hi[1])
+
+
+def plot_route(truth: Truth, terrain_map: terrain.TerrainMap, waypoints=None, title="route"):
+    """The truth route over the hillshaded map: start, direction arrows and numbered
+    waypoints (`waypoints` = (lat, lon) radian arrays), a scale bar and the height scale."""
+    from matplotlib.cm import ScalarMappable
+
+    fig = Figure(figsize=(8.0, 6.5), layout="constrained")
+    ax = fig.add_subplot()
+    norm = terrain.draw_hillshade(ax, terrain_map)
+    _draw_route(ax, truth, waypoints, arrows=8)
+    lat, lon = np.rad2deg(np.asarray(truth.lat)), np.rad2deg(np.asarray(truth.lon))
+    _limits(ax, lat, lon, terrain_map)
+    _scale_bar(ax, float(np.mean(lat)))
+    ax.legend(loc="upper right", fontsize="small")
+    ax.set_title(title)
+    fig.colorbar(ScalarMappable(norm, "gist_earth"), ax=ax, shrink=0.8, label="height (m)")
+    return fig
 
 
 def plot_pitch(truth: Truth, max_pitch_deg=None, ax=None):
@@ -59,11 +140,12 @@ def plot_terrain_profile(truth: Truth, terrain_map: terrain.TerrainMap, sensor_h
 
 
 def scenario_figures(truth: Truth, terrain_map: terrain.TerrainMap, cfg: ScenarioConfig, out_dir, fmt="png"):
-    """Save trajectory, pitch and terrain_profile figures into `out_dir`; returns their paths."""
+    """Save the route (trajectory), pitch and terrain_profile figures into `out_dir`; returns their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_trajectory(truth, terrain_map, out / f"trajectory.{fmt}", waypoints_geodetic(cfg, terrain_map))]
+    paths = []
     for name, fig in (
+        ("trajectory", plot_route(truth, terrain_map, waypoints_geodetic(cfg, terrain_map))),
         ("pitch", plot_pitch(truth, cfg.max_pitch_deg)),
         ("terrain_profile", plot_terrain_profile(truth, terrain_map, cfg.sensor_height_m)),
     ):
@@ -111,21 +193,151 @@ def plot_error_envelope(res, axis=0, ax=None, converged_only=True):
     return fig
 
 
-def results_figures(res, out_dir, stem, fmt="png"):
-    """The report figures of one results file: CEP histogram, N/E/D error envelopes, and the
-    scenario's pitch and terrain profile (the truth is rebuilt from the stored config)."""
-    import tomllib
+# TERCOM fix outcomes: accepted, rejected by the first failed check (tan.TercomChecks
+# order), or passed every check and refused by the filter's innovation gate.
+FIX_OUTCOMES = ("accepted", *(f"rejected: {c}" for c in tan.TercomChecks._fields), "rejected: filter gate")
+# marker, colour and what the check means, per outcome
+_OUTCOME_STYLE = (
+    ("o", "limegreen", "used by the filter"),
+    ("x", "0.55", "profile not yet full"),
+    ("x", "black", "search area off the map"),
+    ("x", "tab:purple", "best match on the search edge"),
+    ("x", "darkorange", "second match too close"),
+    ("x", "saddlebrown", "profile too smooth"),
+    ("x", "deeppink", "ill-conditioned peak"),
+    ("x", "red", "outside the TERCOM chi-square gate"),
+    ("x", "magenta", "refused by the filter's gate"),
+)
 
-    from tanjax import config as config_mod
+
+def fix_outcomes(res, config):
+    """Outcome of every fix [N, B] as an index into FIX_OUTCOMES, -1 where no fix was
+    attempted (outside config.aiding.tercom or past the run's end)."""
+    t = res.fix_time_s
+    windows = [metrics.window_mask(t, w) for w in config.aiding.tercom]
+    attempted = np.any(windows, axis=0) & (t <= res.time_s[-1]) if windows else np.zeros(t.shape, bool)
+    checks = np.asarray(res.fix_checks, bool)
+    first_failed = 1 + np.argmin(checks, axis=-1)
+    code = np.where(res.fix_accepted, 0, np.where(checks.all(axis=-1), len(FIX_OUTCOMES) - 1, first_failed))
+    return np.where(attempted, code, -1)
+
+
+def _geodetic_deg(lat, lon, h, d_ne):
+    """(lat, lon) in degrees of the points offset d_ne [..., 2] (m, north / east) from (lat, lon, h)."""
+    d = np.concatenate([d_ne, np.zeros(d_ne.shape[:-1] + (1,))], axis=-1)
+    la, lo, _ = earth.ned_offset_to_geodetic(lat, lon, h, d)
+    return np.rad2deg(np.asarray(la)), np.rad2deg(np.asarray(lo))
+
+
+def _widest_spread(est_lat, est_lon, keep):
+    """Output epoch where the kept tracks' estimates spread most (rms distance from their mean)."""
+    c = np.cos(np.deg2rad(np.mean(est_lat)))
+    lat, lon = est_lat[keep], est_lon[keep] * c
+    spread = np.sqrt(np.var(lat, axis=0) + np.var(lon, axis=0))
+    return int(np.argmax(spread))
+
+
+def plot_map(res, config=None, truth=None, terrain_map=None, n_tracks=20, title=None):
+    """The map view of a run: hillshade, the truth route with its waypoints, the estimated
+    positions of the first `n_tracks` tracks (diverged ones in red), their TERCOM fix
+    attempts coloured by outcome (FIX_OUTCOMES; accepted fixes where TERCOM put them,
+    rejected ones at the estimate they would have corrected), and beside it a zoom where
+    the estimates of the converged shown tracks spread most (all shown ones if none
+    converged). The legend counts the outcomes over all tracks.
+
+    `config`, `truth`, `terrain_map` default to the stored config and its rebuilt truth.
+    """
+    from tanjax.engine import simulate_truth
+
+    config = config or res.config()
+    if truth is None or terrain_map is None:
+        truth, terrain_map = simulate_truth(config, return_map=True)
+    idx = np.rint(res.time_s / float(truth.dt)).astype(int)
+    lat_t, lon_t, h_t = (np.asarray(a)[idx] for a in (truth.lat, truth.lon, truth.h))
+    shown = slice(0, min(n_tracks, res.pos_err.shape[0]))
+    est_lat, est_lon = _geodetic_deg(lat_t, lon_t, h_t, res.pos_err[shown, :, :2])
+    diverged = ~np.asarray(res.converged[shown], bool)
+
+    # fixes: accepted at TERCOM's position, the others at the estimate before the fix
+    outcome = fix_outcomes(res, config)
+    k_fix = np.clip(np.searchsorted(res.time_s, res.fix_time_s - 1e-9), 0, res.time_s.size - 1)
+    fix_lat, fix_lon = _geodetic_deg(lat_t[k_fix], lon_t[k_fix], h_t[k_fix], np.nan_to_num(res.fix_err[shown]))
+    at_est = outcome[shown] != 0
+    fix_lat = np.where(at_est, est_lat[:, k_fix], fix_lat)
+    fix_lon = np.where(at_est, est_lon[:, k_fix], fix_lon)
+
+    fig = Figure(figsize=(13.0, 6.2), layout="constrained")
+    ax, zoom = fig.subplots(1, 2, width_ratios=(1.45, 1.0))
+    for a in (ax, zoom):
+        terrain.draw_hillshade(a, terrain_map, cmap="gray", alpha=0.7)
+        for i in np.argsort(diverged, kind="stable"):  # diverged tracks on top
+            color, lw = ("red", 1.0) if diverged[i] else ("tab:blue", 0.7)
+            a.plot(est_lon[i], est_lat[i], color=color, lw=lw, alpha=0.75, zorder=2, gid=f"track {i}")
+        _draw_route(a, truth, waypoints_geodetic(config.scenario, terrain_map), arrows=6 if a is ax else 0)
+        for code in (*range(1, len(FIX_OUTCOMES)), 0):  # accepted fixes on top
+            marker, color, _ = _OUTCOME_STYLE[code]
+            m = outcome[shown] == code
+            a.plot(fix_lon[m], fix_lat[m], marker, color=color, ms=4.5, mew=1.3, ls="none", zorder=4, gid=f"fix {code}")
+    lat_deg = np.r_[np.rad2deg(np.asarray(truth.lat)), est_lat.ravel()]
+    lon_deg = np.r_[np.rad2deg(np.asarray(truth.lon)), est_lon.ravel()]
+    _limits(ax, lat_deg, lon_deg, terrain_map, margin=0.05)
+
+    keep = ~diverged if (~diverged).any() else np.ones_like(diverged)
+    k = _widest_spread(est_lat, est_lon, keep)
+    pts_lat = np.r_[est_lat[keep, k], np.rad2deg(lat_t[k])]
+    pts_lon = np.r_[est_lon[keep, k], np.rad2deg(lon_t[k])]
+    spacing = float(np.max(np.asarray(terrain_map.spacing_m)))
+    _limits(zoom, pts_lat, pts_lon, terrain_map, margin=0.4, min_half_m=8 * spacing, min_aspect=1.0)
+    zoom.plot(est_lon[keep, k], est_lat[keep, k], ".", color="white", mec="tab:blue", ms=7, zorder=5)
+    zoom.plot(np.rad2deg(lon_t[k]), np.rad2deg(lat_t[k]), "*", color="yellow", mec="black", ms=13, zorder=6)
+    zoom.set_title(f"zoom: the estimates at t = {res.time_s[k]:.0f} s (dots) and the truth (star)", fontsize="medium")
+    ax.indicate_inset_zoom(zoom, edgecolor="black", alpha=0.9)
+    for a in (ax, zoom):
+        _scale_bar(a, float(np.mean(a.get_ylim())))
+    zoom.set_xticks([])
+    zoom.set_yticks([])
+    zoom.set_xlabel("")
+    zoom.set_ylabel("")
+
+    from matplotlib.lines import Line2D
+
+    counts = np.bincount(outcome[outcome >= 0].ravel(), minlength=len(FIX_OUTCOMES))
+    n_div = int((~np.asarray(res.converged, bool)).sum())
+    handles = [
+        Line2D([], [], color="black", lw=1.2, label="truth route"),
+        Line2D([], [], color="tab:blue", lw=1.0, label=f"estimate, converged ({int((~diverged).sum())} shown)"),
+        Line2D([], [], color="red", lw=1.0, label=f"estimate, diverged ({int(diverged.sum())} shown)"),
+    ]
+    handles += [
+        Line2D(
+            [], [], marker=mk, color=c, ls="none", ms=5, mew=1.3, label=f"fix {FIX_OUTCOMES[i]}: {why} ({counts[i]})"
+        )
+        for i, (mk, c, why) in enumerate(_OUTCOME_STYLE)
+        if counts[i]
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize="small", frameon=False)
+    n = res.pos_err.shape[0]
+    ax.set_title(
+        title or f"{min(n_tracks, n)} of {n} tracks, {n_div} of {n} diverged; fix attempts of all tracks counted",
+        fontsize="medium",
+    )
+    return fig
+
+
+def results_figures(res, out_dir, stem, fmt="png"):
+    """The report figures of one results file: CEP histogram, N/E/D error envelopes, the map
+    view, and the scenario's pitch and terrain profile (the truth is rebuilt from the stored
+    config)."""
     from tanjax.engine import simulate_truth
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figs = [("cep_histogram", plot_cep_histogram(res))]
     figs += [(f"{n}_error", plot_error_envelope(res, i)) for i, n in enumerate(("north", "east", "down"))]
-    cfg = config_mod.from_dict(tomllib.loads(res.config_text), source=f"{stem} (stored config)")
+    cfg = res.config()
     truth, terrain_map = simulate_truth(cfg, return_map=True)
     figs += [
+        ("map", plot_map(res, cfg, truth, terrain_map)),
         ("pitch", plot_pitch(truth, cfg.scenario.max_pitch_deg)),
         ("terrain_profile", plot_terrain_profile(truth, terrain_map, cfg.scenario.sensor_height_m)),
     ]

@@ -68,3 +68,13 @@ def small_truth(small_config):
     from tanjax import simulate_truth
 
     return simulate_truth(small_config, return_map=True)
+
+
+@pytest.fixture(scope="session")
+def results_file(small_config_path, tmp_path_factory):
+    """The small config run through the command line to a results file (6 tracks)."""
+    from tanjax import cli
+
+    out = tmp_path_factory.mktemp("cli") / "small.h5"
+    assert cli.main(["run", str(small_config_path), "--out", str(out), "--quiet"]) == 0
+    return out

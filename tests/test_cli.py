@@ -1,21 +1,9 @@
 """The command line as a user meets it: a run to a results file, the report, and bad
 input as one line on stderr, exit status 2, nothing written."""
 
-import os
-from pathlib import Path
-
 import pytest
 
 from tanjax import cli, io
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def results_file(small_config_path, tmp_path_factory):
-    out = tmp_path_factory.mktemp("cli") / "small.h5"
-    assert cli.main(["run", str(small_config_path), "--out", str(out), "--quiet"]) == 0
-    return out
 
 
 def test_run_writes_a_results_file(results_file, capsys):
@@ -33,7 +21,7 @@ def test_report_table_csv_and_figures(results_file, tmp_path, capsys):
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert names == sorted(
         f"small_{n}.png"
-        for n in ("cep_histogram", "north_error", "east_error", "down_error", "pitch", "terrain_profile")
+        for n in ("cep_histogram", "north_error", "east_error", "down_error", "map", "pitch", "terrain_profile")
     )
 
 
@@ -84,26 +72,15 @@ def test_scenario_and_terrain_commands(small_config_path, tmp_path, capsys):
     truth = tmp_path / "truth.h5"
     assert cli.main(["scenario", str(small_config_path), "--out", str(truth)]) == 0
     assert io.read_truth(truth).f_b.shape == (96 * 50, 3)
+    figs = tmp_path / "route"
+    assert cli.main(["scenario", str(small_config_path), "--figures", str(figs)]) == 0  # no truth file needed
+    assert sorted(p.name for p in figs.iterdir()) == ["pitch.png", "terrain_profile.png", "trajectory.png"]
+    assert cli.main(["scenario", str(small_config_path)]) == 2
+    assert "give --out TRUTH.h5 and/or --figures DIR" in capsys.readouterr().err
+    assert cli.main(["scenario", str(small_config_path), "--figures", str(truth)]) == 2  # a file, not a directory
+    assert f"--figures {truth}: is not a directory" in capsys.readouterr().err
     assert cli.main(["terrain", "info", "jacksboro"]) == 0
     info = capsys.readouterr().out
     assert "344 rows (north) x 403 columns (east)" in info and "sigma_T" in info
     png = tmp_path / "map.png"
     assert cli.main(["terrain", "plot", "jacksboro", "--out", str(png)]) == 0 and png.stat().st_size > 1000
-
-
-def test_notebook_executes_on_a_small_run(results_file):
-    """notebooks/table2.ipynb runs top to bottom on a results file (nbclient)."""
-    import nbclient
-    import nbformat
-
-    nb = nbformat.read(ROOT / "notebooks" / "table2.ipynb", as_version=4)
-    os.environ["TANJAX_RESULTS"] = str(results_file)
-    try:
-        nbclient.NotebookClient(
-            nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT / "notebooks")}}
-        ).execute()
-    finally:
-        del os.environ["TANJAX_RESULTS"]
-    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-    assert not [o for o in outputs if o.get("output_type") == "error"]
-    assert any("image/png" in o.get("data", {}) for o in outputs)

@@ -20,7 +20,7 @@ from tanjax.terrain._map import (
     height_bicubic,
     metric_map,
 )
-from tanjax.terrain._plot import describe, plot_terrain
+from tanjax.terrain._plot import bounds_deg, describe, draw_hillshade, plot_terrain
 from tanjax.terrain._roughness import (
     PROFILE_LENGTH_M,
     Roughness,
@@ -50,9 +50,11 @@ __all__ = [
     "TerrainConfig",
     "TerrainError",
     "TerrainMap",
+    "bounds_deg",
     "centre_profile",
     "covers",
     "describe",
+    "draw_hillshade",
     "fill_voids",
     "fractal_heights",
     "geographic_map",

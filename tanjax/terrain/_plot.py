@@ -10,7 +10,7 @@ from tanjax.terrain._map import TerrainMap
 from tanjax.terrain._roughness import roughness
 
 
-def _bounds_deg(m: TerrainMap):
+def bounds_deg(m: TerrainMap):
     """(south, north, west, east) of the cell edges, degrees."""
     rows, cols = m.heights.shape
     lat0, lon0, dlat, dlon = (float(x) for x in (m.lat0, m.lon0, m.dlat, m.dlon))
@@ -23,7 +23,7 @@ def describe(m: TerrainMap) -> str:
     """Extent, spacing, heights and roughness (along the standard profile) of a map."""
     rows, cols = m.heights.shape
     h = np.asarray(m.heights)
-    s, n, w, e = _bounds_deg(m)
+    s, n, w, e = bounds_deg(m)
     dn, de = (float(x) for x in m.spacing_m)
     voids = int(np.sum(~np.isfinite(h)))
     lines = [
@@ -57,33 +57,45 @@ def _lat_lon_deg(points):
     return np.rad2deg(np.asarray(lat)), np.rad2deg(np.asarray(lon))
 
 
+def draw_hillshade(ax, m: TerrainMap, cmap="gist_earth", alpha=1.0):
+    """Draw the map as a hillshade coloured by height with `cmap` into `ax` (longitude /
+    latitude in degrees, aspect true at the map's mid-latitude; `alpha` < 1 pales it);
+    returns the height Normalize for a colorbar."""
+    from matplotlib import colormaps
+    from matplotlib.colors import LightSource, Normalize
+
+    h = np.asarray(m.heights)
+    s, n, w, e = bounds_deg(m)
+    shaded = LightSource(azdeg=315, altdeg=45).shade(
+        np.nan_to_num(h[::-1], nan=np.nanmin(h)),
+        cmap=colormaps[cmap],
+        blend_mode="overlay",
+        vert_exag=1.0,
+        dx=float(m.spacing_m[1]),
+        dy=float(m.spacing_m[0]),
+    )
+    ax.imshow(shaded, extent=(w, e, s, n), origin="upper", interpolation="nearest", alpha=alpha)
+    ax.set_aspect(1.0 / np.cos(np.deg2rad(0.5 * (s + n))))
+    ax.set_xlabel("longitude (deg)")
+    ax.set_ylabel("latitude (deg)")
+    return Normalize(np.nanmin(h), np.nanmax(h))
+
+
 def plot_terrain(m: TerrainMap, path, track=None, waypoints=None, title=None):
     """Draw the map as a coloured hillshade (matplotlib Agg) to `path` (format from the suffix).
 
     track / waypoints: optional (lat, lon) radian arrays (a pair, or [N, 2]) overlaid as a
     line / markers. The file is written to a temporary name and renamed.
     """
-    from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import LightSource, Normalize
     from matplotlib.figure import Figure
 
     h = np.asarray(m.heights)
-    s, n, w, e = _bounds_deg(m)
-    shaded = LightSource(azdeg=315, altdeg=45).shade(
-        np.nan_to_num(h[::-1], nan=np.nanmin(h)),
-        cmap=colormaps["gist_earth"],
-        blend_mode="overlay",
-        vert_exag=1.0,
-        dx=float(m.spacing_m[1]),
-        dy=float(m.spacing_m[0]),
-    )
     fig = Figure(figsize=(8, 7))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    ax.imshow(shaded, extent=(w, e, s, n), origin="upper", interpolation="nearest")
-    ax.set_aspect(1.0 / np.cos(np.deg2rad(0.5 * (s + n))))
+    norm = draw_hillshade(ax, m)
     if track is not None:
         lat, lon = _lat_lon_deg(track)
         ax.plot(lon, lat, color="red", lw=1.2, label="track")
@@ -92,10 +104,7 @@ def plot_terrain(m: TerrainMap, path, track=None, waypoints=None, title=None):
         ax.plot(lon, lat, "o", color="yellow", mec="black", ms=5, label="waypoints")
     if track is not None or waypoints is not None:
         ax.legend(loc="upper right")
-    ax.set_xlabel("longitude (deg)")
-    ax.set_ylabel("latitude (deg)")
     ax.set_title(title or f"{h.shape[0]} x {h.shape[1]} cells, {np.nanmin(h):.0f} .. {np.nanmax(h):.0f} m")
-    norm = Normalize(np.nanmin(h), np.nanmax(h))
     fig.colorbar(ScalarMappable(norm, "gist_earth"), ax=ax, shrink=0.8, label="height (m)")
     path = Path(path)
     with atomic_path(path) as tmp:
