@@ -199,14 +199,14 @@ FIX_OUTCOMES = ("accepted", *(f"rejected: {c}" for c in tan.TercomChecks._fields
 # marker, colour and what the check means, per outcome
 _OUTCOME_STYLE = (
     ("o", "limegreen", "used by the filter"),
-    ("x", "0.55", "profile not yet full"),
+    ("x", "tab:cyan", "profile not yet full"),
     ("x", "black", "search area off the map"),
     ("x", "tab:purple", "best match on the search edge"),
-    ("x", "darkorange", "second match too close"),
+    ("x", "darkorange", "second-best match too close"),
     ("x", "saddlebrown", "profile too smooth"),
-    ("x", "deeppink", "ill-conditioned peak"),
-    ("x", "red", "outside the TERCOM chi-square gate"),
-    ("x", "magenta", "refused by the filter's gate"),
+    ("x", "deeppink", "ill-conditioned correlation peak"),
+    ("x", "red", "too far from the estimate (TERCOM gate)"),
+    ("x", "magenta", "refused by the filter's innovation gate"),
 )
 
 
@@ -229,12 +229,52 @@ def _geodetic_deg(lat, lon, h, d_ne):
     return np.rad2deg(np.asarray(la)), np.rad2deg(np.asarray(lo))
 
 
-def _widest_spread(est_lat, est_lon, keep):
-    """Output epoch where the kept tracks' estimates spread most (rms distance from their mean)."""
+def _fix_positions(res, outcome, lat_t, lon_t, h_t, est_lat, est_lon):
+    """(lat, lon) in degrees [n, B] of the fixes of the n shown tracks: accepted ones where
+    TERCOM put the vehicle, the others at the estimate (before the fix) they would have corrected."""
+    n = est_lat.shape[0]
+    k = np.clip(np.searchsorted(res.time_s, res.fix_time_s - 1e-9), 0, res.time_s.size - 1)  # block ends
+    fix_lat, fix_lon = _geodetic_deg(lat_t[k], lon_t[k], h_t[k], np.nan_to_num(res.fix_err[:n]))
+    at_est = outcome[:n] != 0
+    return np.where(at_est, est_lat[:, k], fix_lat), np.where(at_est, est_lon[:, k], fix_lon)
+
+
+def _draw_zoom(zoom, ax, res, est_lat, est_lon, lat_t, lon_t, terrain_map, keep):
+    """Zoom `zoom` onto the epoch where the kept tracks' estimates spread most (rms distance
+    from their mean), mark those estimates and the truth, and frame it in `ax`."""
     c = np.cos(np.deg2rad(np.mean(est_lat)))
-    lat, lon = est_lat[keep], est_lon[keep] * c
-    spread = np.sqrt(np.var(lat, axis=0) + np.var(lon, axis=0))
-    return int(np.argmax(spread))
+    k = int(np.argmax(np.sqrt(np.var(est_lat[keep], axis=0) + np.var(est_lon[keep] * c, axis=0))))
+    lat_k, lon_k = np.rad2deg(lat_t[k]), np.rad2deg(lon_t[k])
+    spacing = float(np.max(np.asarray(terrain_map.spacing_m)))
+    _limits(zoom, np.r_[est_lat[keep, k], lat_k], np.r_[est_lon[keep, k], lon_k], terrain_map, 0.4, 8 * spacing, 1.0)
+    zoom.plot(est_lon[keep, k], est_lat[keep, k], ".", color="white", mec="tab:blue", ms=7, zorder=5)
+    zoom.plot(lon_k, lat_k, "*", color="yellow", mec="black", ms=13, zorder=6)
+    zoom.set_title(f"zoom: the estimates at t = {res.time_s[k]:.0f} s (dots) and the truth (star)", fontsize="medium")
+    zoom.set(xticks=[], yticks=[], xlabel="", ylabel="")
+    (x0, x1), (y0, y1), (zx0, zx1), (zy0, zy1) = ax.get_xlim(), ax.get_ylim(), zoom.get_xlim(), zoom.get_ylim()
+    ax.set_xlim(min(x0, zx0), max(x1, zx1))  # the zoomed window inside the main view
+    ax.set_ylim(min(y0, zy0), max(y1, zy1))
+    ax.indicate_inset_zoom(zoom, edgecolor="black", alpha=0.9)
+
+
+def _map_legend(fig, outcome, diverged):
+    """The legend below the map: route, tracks, and the fix outcomes that occur, counted over all tracks."""
+    from matplotlib.lines import Line2D
+
+    counts = np.bincount(outcome[outcome >= 0].ravel(), minlength=len(FIX_OUTCOMES))
+    handles = [
+        Line2D([], [], color="black", lw=1.2, label="truth route"),
+        Line2D([], [], color="tab:blue", lw=1.0, label=f"estimate, converged ({int((~diverged).sum())} shown)"),
+        Line2D([], [], color="red", lw=1.0, label=f"estimate, diverged ({int(diverged.sum())} shown)"),
+    ]
+    handles += [
+        Line2D(
+            [], [], marker=mk, color=c, ls="none", ms=5, mew=1.3, label=f"fix {FIX_OUTCOMES[i]}: {why} ({counts[i]})"
+        )
+        for i, (mk, c, why) in enumerate(_OUTCOME_STYLE)
+        if counts[i]
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize="small", frameon=False)
 
 
 def plot_map(res, config=None, truth=None, terrain_map=None, n_tracks=20, title=None):
@@ -252,19 +292,13 @@ def plot_map(res, config=None, truth=None, terrain_map=None, n_tracks=20, title=
     config = config or res.config()
     if truth is None or terrain_map is None:
         truth, terrain_map = simulate_truth(config, return_map=True)
-    idx = np.rint(res.time_s / float(truth.dt)).astype(int)
+    idx = np.rint(res.time_s / float(truth.dt)).astype(int)  # truth samples at the output epochs
     lat_t, lon_t, h_t = (np.asarray(a)[idx] for a in (truth.lat, truth.lon, truth.h))
-    shown = slice(0, min(n_tracks, res.pos_err.shape[0]))
-    est_lat, est_lon = _geodetic_deg(lat_t, lon_t, h_t, res.pos_err[shown, :, :2])
-    diverged = ~np.asarray(res.converged[shown], bool)
-
-    # fixes: accepted at TERCOM's position, the others at the estimate before the fix
+    n = min(n_tracks, res.pos_err.shape[0])
+    est_lat, est_lon = _geodetic_deg(lat_t, lon_t, h_t, res.pos_err[:n, :, :2])
+    diverged = ~np.asarray(res.converged[:n], bool)
     outcome = fix_outcomes(res, config)
-    k_fix = np.clip(np.searchsorted(res.time_s, res.fix_time_s - 1e-9), 0, res.time_s.size - 1)
-    fix_lat, fix_lon = _geodetic_deg(lat_t[k_fix], lon_t[k_fix], h_t[k_fix], np.nan_to_num(res.fix_err[shown]))
-    at_est = outcome[shown] != 0
-    fix_lat = np.where(at_est, est_lat[:, k_fix], fix_lat)
-    fix_lon = np.where(at_est, est_lon[:, k_fix], fix_lon)
+    fix_lat, fix_lon = _fix_positions(res, outcome, lat_t, lon_t, h_t, est_lat, est_lon)
 
     fig = Figure(figsize=(13.0, 6.2), layout="constrained")
     ax, zoom = fig.subplots(1, 2, width_ratios=(1.45, 1.0))
@@ -276,51 +310,20 @@ def plot_map(res, config=None, truth=None, terrain_map=None, n_tracks=20, title=
         _draw_route(a, truth, waypoints_geodetic(config.scenario, terrain_map), arrows=6 if a is ax else 0)
         for code in (*range(1, len(FIX_OUTCOMES)), 0):  # accepted fixes on top
             marker, color, _ = _OUTCOME_STYLE[code]
-            m = outcome[shown] == code
+            m = outcome[:n] == code
             a.plot(fix_lon[m], fix_lat[m], marker, color=color, ms=4.5, mew=1.3, ls="none", zorder=4, gid=f"fix {code}")
     lat_deg = np.r_[np.rad2deg(np.asarray(truth.lat)), est_lat.ravel()]
     lon_deg = np.r_[np.rad2deg(np.asarray(truth.lon)), est_lon.ravel()]
     _limits(ax, lat_deg, lon_deg, terrain_map, margin=0.05)
-
-    keep = ~diverged if (~diverged).any() else np.ones_like(diverged)
-    k = _widest_spread(est_lat, est_lon, keep)
-    pts_lat = np.r_[est_lat[keep, k], np.rad2deg(lat_t[k])]
-    pts_lon = np.r_[est_lon[keep, k], np.rad2deg(lon_t[k])]
-    spacing = float(np.max(np.asarray(terrain_map.spacing_m)))
-    _limits(zoom, pts_lat, pts_lon, terrain_map, margin=0.4, min_half_m=8 * spacing, min_aspect=1.0)
-    zoom.plot(est_lon[keep, k], est_lat[keep, k], ".", color="white", mec="tab:blue", ms=7, zorder=5)
-    zoom.plot(np.rad2deg(lon_t[k]), np.rad2deg(lat_t[k]), "*", color="yellow", mec="black", ms=13, zorder=6)
-    zoom.set_title(f"zoom: the estimates at t = {res.time_s[k]:.0f} s (dots) and the truth (star)", fontsize="medium")
-    ax.indicate_inset_zoom(zoom, edgecolor="black", alpha=0.9)
+    _draw_zoom(
+        zoom, ax, res, est_lat, est_lon, lat_t, lon_t, terrain_map, ~diverged if (~diverged).any() else np.ones(n, bool)
+    )
     for a in (ax, zoom):
         _scale_bar(a, float(np.mean(a.get_ylim())))
-    zoom.set_xticks([])
-    zoom.set_yticks([])
-    zoom.set_xlabel("")
-    zoom.set_ylabel("")
-
-    from matplotlib.lines import Line2D
-
-    counts = np.bincount(outcome[outcome >= 0].ravel(), minlength=len(FIX_OUTCOMES))
-    n_div = int((~np.asarray(res.converged, bool)).sum())
-    handles = [
-        Line2D([], [], color="black", lw=1.2, label="truth route"),
-        Line2D([], [], color="tab:blue", lw=1.0, label=f"estimate, converged ({int((~diverged).sum())} shown)"),
-        Line2D([], [], color="red", lw=1.0, label=f"estimate, diverged ({int(diverged.sum())} shown)"),
-    ]
-    handles += [
-        Line2D(
-            [], [], marker=mk, color=c, ls="none", ms=5, mew=1.3, label=f"fix {FIX_OUTCOMES[i]}: {why} ({counts[i]})"
-        )
-        for i, (mk, c, why) in enumerate(_OUTCOME_STYLE)
-        if counts[i]
-    ]
-    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize="small", frameon=False)
-    n = res.pos_err.shape[0]
-    ax.set_title(
-        title or f"{min(n_tracks, n)} of {n} tracks, {n_div} of {n} diverged; fix attempts of all tracks counted",
-        fontsize="medium",
-    )
+    _map_legend(fig, outcome, diverged)
+    n_all, n_div = res.pos_err.shape[0], int((~np.asarray(res.converged, bool)).sum())
+    default = f"{n} of {n_all} tracks shown, {n_div} of {n_all} diverged; fix attempts of all tracks counted"
+    ax.set_title(title or default, fontsize="medium")
     return fig
 
 
