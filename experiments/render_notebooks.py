@@ -1,12 +1,13 @@
 """Execute the notebooks on results this script creates and save them with their outputs.
 
-    python experiments/render_notebooks.py [--tracks 20] [--sweep-tracks 4] [--out results/render]
+    python experiments/render_notebooks.py [--tracks 20] [--sweep-tracks 4] [--out results/render] [--reuse]
 
 Fast settings: the six Table 2 rows at `--tracks` tracks each (experiments/table2.py), the
 IMU x roughness sweep at `--sweep-tracks` per point (experiments/sweep_imu_roughness.py),
 and notebooks/your_terrain.ipynb as written (200 tracks on the GeoTIFF it makes). Each
 notebook is run in notebooks/ with nbclient and written back in place, its figures as PNG
-at 72 dpi; rerunning the script re-renders from scratch (the sweep resumes).
+at 72 dpi. Rerunning the script reruns the Table 2 rows (the sweep resumes) unless
+`--reuse` keeps the Table 2 files an earlier run left in OUT.
 """
 
 import argparse
@@ -55,9 +56,11 @@ def main(argv=None):
     ap.add_argument("--tracks", type=int, default=20, help="tracks per Table 2 row (default 20)")
     ap.add_argument("--sweep-tracks", type=int, default=4, help="tracks per sweep point (default 4)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "render", help="results directory")
+    ap.add_argument("--reuse", action="store_true", help="keep the Table 2 results already in OUT")
     args = ap.parse_args(argv)
     out = args.out.resolve()
-    table2.main(["--tracks", str(args.tracks), "--out", str(out / "table2")])
+    if not (args.reuse and all((out / "table2" / f"{name}.h5").is_file() for name in table2.PAPER)):
+        table2.main(["--tracks", str(args.tracks), "--out", str(out / "table2")])
     sweep_imu_roughness.main(["--tracks", str(args.sweep_tracks), "--out", str(out / "sweep")])
     execute("table2.ipynb", {"TANJAX_RESULTS": str(out / "table2")})
     execute("sweeps.ipynb", {"TANJAX_SWEEP_DIR": str(out / "sweep")})
