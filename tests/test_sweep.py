@@ -360,11 +360,20 @@ def test_report_prints_the_index_and_draws_the_figures(swept, tmp_path, capsys):
     )
     # against measured roughness: x = each point's sigma_T, sigma_Z, sigma_Z area, lines per grade
     rough = drawn["terrain_sigma_t_m_roughness"].axes
-    assert len(rough) == 6
+    assert len(rough) == 9  # convergence, mean horizontal error, RMSE and PCRB; x three ways
     for ax, key in zip(rough[:3], sweep.ROUGHNESS):
         line = ax.get_lines()[1]
         assert line.get_label() == "imu.grade = paper_high"
         np.testing.assert_array_equal(line.get_xdata(), sorted(r[key] for r in rows[2:]))
+    # the bottom row: each grade's horizontal RMSE and, dashed in the same colour, its PCRB
+    lines = rough[6].get_lines()  # the RMSE of each grade, then the PCRB of each
+    rmse, pcrb = lines[1], lines[3]
+    assert (rmse.get_label(), pcrb.get_label()) == ("imu.grade = paper_high RMSE", "imu.grade = paper_high PCRB")
+    assert pcrb.get_linestyle() == "--" and pcrb.get_color() == rmse.get_color()
+    by_x = sorted(rows[2:], key=lambda r: r["sigma_t_m"])
+    np.testing.assert_array_equal(rmse.get_ydata(), [r["rms_horizontal_m"] for r in by_x])
+    np.testing.assert_array_equal(pcrb.get_ydata(), [r["pcrb_horizontal_m"] for r in by_x])
+    assert all(0 < r["pcrb_horizontal_m"] < r["rms_horizontal_m"] for r in rows)  # the bound is below
 
 
 def test_notebook_runs_on_a_sweep_directory(swept, monkeypatch):
