@@ -1,5 +1,18 @@
-"""Terrain-aided navigation: TERCOM profile correlation (for land vehicles)."""
+"""Terrain-aided navigation for land vehicles: TERCOM profile correlation and the point-mass filter."""
 
+from tanjax.tan.pmf import (
+    PmfConfig,
+    PmfFix,
+    PmfMoments,
+    PmfParams,
+    PmfState,
+    pmf_fix,
+    pmf_init,
+    pmf_moments,
+    pmf_predict,
+    pmf_regrid,
+    pmf_update,
+)
 from tanjax.tan.tercom import (
     METRICS,
     Profile,
@@ -16,12 +29,23 @@ from tanjax.tan.tercom import (
 
 __all__ = [
     "METRICS",
+    "PmfConfig",
+    "PmfFix",
+    "PmfMoments",
+    "PmfParams",
+    "PmfState",
     "Profile",
     "TercomChecks",
     "TercomConfig",
     "TercomFix",
     "TercomParams",
     "correlation_surface",
+    "pmf_fix",
+    "pmf_init",
+    "pmf_moments",
+    "pmf_predict",
+    "pmf_regrid",
+    "pmf_update",
     "profile_init",
     "profile_push",
     "profile_shift",
