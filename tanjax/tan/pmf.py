@@ -72,6 +72,8 @@ BLURS = ("direct", "fft")
 INTERPOLATIONS = ("bilinear", "bicubic")
 _REJECTED_VAR_M2 = 1e12  # R of a fix not handed over: even an unmasked update is negligible
 _TRAPEZOID_MIN = 64  # points of the periodic trapezoid sum for e^-t I_k(t) (spectral accuracy)
+_ROUNDOFF = 1e-12  # a mass deficit below this after a blur is round-off, not mass blurred off the grid
+_ROUNDOFF_TAP = 1e-15  # the trapezoid sum of a kernel tap is good to ~1e-17 absolute
 _TINY = 1e-300  # guards the division of blurred moments by a mass that underflowed
 
 
@@ -272,7 +274,8 @@ def _discrete_gaussian(t, r):
     m = max(_TRAPEZOID_MIN, 8 * r)
     theta = 2 * math.pi * jnp.arange(m) / m
     k = jnp.arange(-r, r + 1)
-    return jnp.mean(jnp.exp(t * (jnp.cos(theta) - 1.0))[None, :] * jnp.cos(k[:, None] * theta[None, :]), axis=1)
+    w = jnp.mean(jnp.exp(t * (jnp.cos(theta) - 1.0))[None, :] * jnp.cos(k[:, None] * theta[None, :]), axis=1)
+    return jnp.where(w > _ROUNDOFF_TAP, w, 0.0)  # below the sum's round-off (t = 0: exactly the identity)
 
 
 def _conv_direct(x, t_n, t_e, t_d, s, r):
@@ -315,9 +318,11 @@ def _blur(x, Q, spacing, params):
 
 
 def _bias_marginal(p, mu, var):
-    """Marginal mean and variance of the bias (mixture over the grid)."""
-    m = jnp.sum(p * mu)
-    return m, jnp.sum(p * (var + (mu - m) ** 2))
+    """Marginal mean and variance of the bias (mixture over the grid; massless points,
+    whose moments are not kept up, do not count)."""
+    live = p > 0
+    m = jnp.sum(jnp.where(live, p * mu, 0.0))
+    return m, jnp.sum(jnp.where(live, p * (var + (mu - m) ** 2), 0.0))
 
 
 def _with_floor(p, mu, var, weight):
@@ -327,8 +332,10 @@ def _with_floor(p, mu, var, weight):
     m, v = _bias_marginal(p / jnp.maximum(mass, _TINY), mu, var)
     u = weight / p.size
     p_new = p + u
-    mu_new = (p * mu + u * m) / p_new
-    second = (p * (var + mu * mu) + u * (v + m * m)) / p_new
+    live = p_new > 0
+    safe = jnp.where(live, p_new, 1.0)
+    mu_new = jnp.where(live, (p * mu + u * m) / safe, m)
+    second = jnp.where(live, (p * (var + mu * mu) + u * (v + m * m)) / safe, v + m * m)
     return p_new, mu_new, jnp.maximum(second - mu_new * mu_new, 0.0)
 
 
@@ -393,7 +400,8 @@ def pmf_predict(state: PmfState, dlat, dlon, Q, dt, params: PmfParams) -> PmfSta
     p_b = jnp.maximum(x[0], 0.0)  # FFT round-off can leave -1e-17
     mu_b = jnp.where(p_b > _TINY, x[1] / jnp.maximum(p_b, _TINY), mu)
     var_b = jnp.where(p_b > _TINY, jnp.maximum(x[2] / jnp.maximum(p_b, _TINY) - mu_b * mu_b, 0.0), var)
-    lost = jnp.maximum(1.0 - jnp.sum(p_b), 0.0)
+    lost = 1.0 - jnp.sum(p_b)
+    lost = jnp.where(lost > _ROUNDOFF, lost, 0.0)  # the rest is the normalisation's round-off
     p_b, mu_b, var_b = _with_floor(p_b, mu_b, var_b + params.bias_q_m2_per_s * dt, lost)
     return state._replace(
         lat=state.lat + dlat,
