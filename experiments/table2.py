@@ -1,7 +1,10 @@
 """Reproduce the paper's Table 2: run the six configs of configs/table2/ and print the
 table next to the paper's values (markdown), also written to OUT/table2.md and .csv.
 
-    python experiments/table2.py [--tracks N] [--out results/table2] [--figures]
+    python experiments/table2.py [--tracks N] [--method tercom,pmf] [--cases a,b] [--out results/table2] [--figures]
+
+With several methods, each case runs once per method (tan.method) and the table has one
+row per case and method.
 """
 
 import argparse
@@ -26,15 +29,25 @@ PAPER = {
 
 
 def comparison(rows):
-    """Markdown table: tanjax (converged / tracks, mean N/E/D) beside the paper."""
-    head = ["case", "converged (paper)", "N mean m (paper)", "E mean m (paper)", "D mean m (paper)", "CEP50 m"]
+    """Markdown table: tanjax (converged / tracks, mean N/E/D) beside the paper; rows are
+    (case, method, Summary)."""
+    head = [
+        "case",
+        "method",
+        "converged (paper)",
+        "N mean m (paper)",
+        "E mean m (paper)",
+        "D mean m (paper)",
+        "CEP50 m",
+    ]
     body = []
-    for name, s in rows:
+    for name, method, s in rows:
         label, conv, n, e, d = PAPER[name]
         m = s.mean_abs_error_ned_m
         body.append(
             [
                 label,
+                method,
                 f"{s.n_converged}/{s.n_tracks} ({conv}/100)",
                 f"{m[0]:.1f} ({n})",
                 f"{m[1]:.1f} ({e})",
@@ -50,26 +63,32 @@ def main(argv=None):
     ap.add_argument("--tracks", type=int, help="tracks per case (default: each config's, 100)")
     ap.add_argument("--out", default=str(ROOT / "results" / "table2"), help="results directory")
     ap.add_argument("--figures", action="store_true", help="also draw each case's figures into OUT/figures")
+    ap.add_argument("--method", default="tercom", help="terrain-aiding methods, comma-separated (tercom, pmf)")
+    ap.add_argument("--cases", default=",".join(PAPER), help="cases, comma-separated (default: all six)")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    methods = args.method.split(",")
     rows, files = [], []
-    for name in PAPER:
-        cfg = tanjax.load_config(ROOT / "configs" / "table2" / f"{name}.toml")
-        n = args.tracks or cfg.monte_carlo.n_tracks
-        path = out / f"{name}.h5"
-        world = tanjax.simulate_truth(cfg)
-        with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
-            res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
-            writer.finish(res)
-        print(f"{name}: {res.summary.n_converged}/{n} converged", file=sys.stderr)
-        rows.append((name, res.summary))
-        files.append(path)
+    for name in args.cases.split(","):
+        for method in methods:
+            overrides = [f"tan.method={method}"]
+            cfg = tanjax.load_config(ROOT / "configs" / "table2" / f"{name}.toml", overrides)
+            n = args.tracks or cfg.monte_carlo.n_tracks
+            path = out / (f"{name}.h5" if methods == ["tercom"] else f"{name}_{method}.h5")
+            world = tanjax.simulate_truth(cfg)
+            with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
+                res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
+                writer.finish(res)
+            print(f"{name} ({method}): {res.summary.n_converged}/{n} converged", file=sys.stderr)
+            rows.append((name, method, res.summary))
+            files.append(path)
     table = comparison(rows)
     print(table)
     (out / "table2.md").write_text(
-        table + "\n\n" + report.table([(str(p), s) for p, (_, s) in zip(files, rows)]) + "\n"
+        table + "\n\n" + report.table([(str(p), s) for p, (_, _, s) in zip(files, rows)]) + "\n"
     )
-    (out / "table2.csv").write_text(report.csv([(n, s) for n, s in rows]) + "\n")
+    label = (lambda n, m: n) if methods == ["tercom"] else (lambda n, m: f"{n}_{m}")
+    (out / "table2.csv").write_text(report.csv([(label(n, m), s) for n, m, s in rows]) + "\n")
     if args.figures:
         report.figures(files, out / "figures")
     return 0

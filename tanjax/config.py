@@ -16,7 +16,7 @@ from pathlib import Path
 from tanjax.filter import FilterConfig
 from tanjax.scenario import ScenarioConfig
 from tanjax.sensors import BaroConfig, GpsConfig, ImuConfig, OdometerConfig
-from tanjax.tan import TercomConfig
+from tanjax.tan import PmfConfig, TanConfig, TercomConfig
 from tanjax.terrain import TerrainConfig
 
 
@@ -72,6 +72,8 @@ SECTIONS = {
     "gps": GpsConfig,
     "filter": FilterConfig,
     "tercom": TercomConfig,
+    "tan": TanConfig,
+    "pmf": PmfConfig,
     "aiding": AidingConfig,
     "monte_carlo": MonteCarloConfig,
     "output": OutputConfig,
@@ -90,6 +92,8 @@ class Config:
     gps: GpsConfig
     filter: FilterConfig
     tercom: TercomConfig
+    tan: TanConfig
+    pmf: PmfConfig
     aiding: AidingConfig
     monte_carlo: MonteCarloConfig
     output: OutputConfig

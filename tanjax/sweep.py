@@ -276,7 +276,16 @@ def _shape_key(p: _Prepared):
     mc = p.point.config.monte_carlo
     leaves, treedef = jax.tree.flatten((p.shared, p.params))
     shapes = tuple((np.shape(x), np.dtype(getattr(x, "dtype", type(x))).str) for x in leaves)
-    return (p.schedule, p.point.config.tercom.params(), treedef, shapes, mc.n_tracks, mc.seed, mc.chunk_size)
+    return (
+        p.schedule,
+        p.point.config.tercom.params(),
+        engine.pmf_params(p.point.config),
+        treedef,
+        shapes,
+        mc.n_tracks,
+        mc.seed,
+        mc.chunk_size,
+    )
 
 
 def _track_chunk(n_tracks, chunk_size, n_devices):
@@ -305,7 +314,7 @@ def _run_batch(batch, size, paths, on_finished):
     first = batch[0]
     cfg = first.point.config
     n, seed = cfg.monte_carlo.n_tracks, cfg.monte_carlo.seed
-    progs = engine.programs(first.schedule, cfg.tercom.params(), points=True)
+    progs = engine.programs(first.schedule, cfg.tercom.params(), points=True, pmf_params=engine.pmf_params(cfg))
     members = batch + [batch[-1]] * (size - len(batch))
     shared, params = _stack([m.shared for m in members]), _stack([m.params for m in members])
     stats = [[] for _ in batch]

@@ -1,7 +1,8 @@
 """The point-mass filter: against a brute-force NumPy Bayes grid, the blur's exact moments,
 flat terrain (no information: the prior's covariance), a periodic ridge terrain (modes
 with the prior's masses, no hand-over until a discriminating feature), the regrid's mass
-accounting and re-found lost mode, and a 20 m baro bias (no position bias) over Monte Carlo.
+accounting and re-found lost mode, a 20 m baro bias (no position bias) over Monte Carlo,
+its config errors, and the engine with tan.method = "pmf".
 
 Maps are metric grids of 30 m cells made here: a seeded Gaussian-filtered random field
 (rough), a constant (flat) and a periodic ridge field with one bump.
@@ -14,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tanjax import earth, terrain
+import tanjax
+from tanjax import cli, earth, terrain
 from tanjax.config import ConfigError, build_section
-from tanjax.tan import PmfConfig, pmf_fix, pmf_init, pmf_moments, pmf_predict, pmf_regrid, pmf_update
+from tanjax.tan import PmfConfig, TanConfig, pmf_fix, pmf_init, pmf_moments, pmf_predict, pmf_regrid, pmf_update
 
 CELL_M = 30.0
 SHAPE = (128, 128)
@@ -365,3 +367,33 @@ def test_baro_bias_gives_no_position_bias():
     # the median of chi2(2) is 1.39; the sample median of 190 has a 1-sigma error of 10 %,
     # and the mean is no test here (a few partly locked tracks have NEES in the hundreds)
     assert 0.6 <= np.median(nees) / 1.386 <= 1.3
+
+
+@pytest.mark.parametrize(
+    "extra, fragment",
+    [
+        (["--set", "tan.method=sitan"], "tan.method = 'sitan': expected one of 'tercom', 'pmf'"),
+        (["--set", "pmf.grid_points=4"], "pmf.grid_points = 4: must be >= 8"),
+    ],
+)
+def test_bad_pmf_input_is_one_line_exit_2(small_config_path, tmp_path, capsys, extra, fragment):
+    out = tmp_path / "r.h5"
+    assert cli.main(["run", str(small_config_path), "--out", str(out), "--quiet", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and fragment in err and str(small_config_path) in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_engine_runs_the_pmf(small_config, small_truth):
+    """tan.method = "pmf" in the engine: the small scenario's 4 tracks take PMF fixes (the
+    hand-over needs a unimodal posterior and a positive definite gain, and the filter's gate)
+    and stay converged; the fix record's checks carry the PMF's tests."""
+    cfg = small_config.replace(tan=TanConfig(method="pmf"))
+    res = tanjax.run(cfg, small_truth, n_tracks=4)
+    out = res.output
+    assert res.summary.n_converged == 4
+    assert out.fix_accepted.sum(axis=1).min() >= 2  # every track, at least two of six blocks
+    used = out.fix_accepted
+    np.testing.assert_array_equal(out.fix_checks[..., 6], used)  # in_gate: taken by the filter
+    assert np.all(out.fix_checks[used][:, [0, 3, 5]])  # set up, unimodal, positive definite
+    assert np.all(np.isfinite(out.fix_err[used])) and np.all(np.isnan(out.fix_err[~used]))

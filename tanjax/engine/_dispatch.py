@@ -66,20 +66,22 @@ class Programs(NamedTuple):
         return int(self.points)
 
 
-def _init(key, shared, params, tercom_params):
-    return init_track(noise_keys(key), shared.nav0, params, tercom_params)
+def _init(key, shared, params, tercom_params, pmf_params):
+    return init_track(noise_keys(key), shared.nav0, params, tercom_params, pmf_params)
 
 
-def _block(state, key, b, shared, params, schedule, tercom_params):
-    return block_step(state, noise_keys(key), b, shared, params, schedule, tercom_params)
+def _block(state, key, b, shared, params, schedule, tercom_params, pmf_params):
+    return block_step(state, noise_keys(key), b, shared, params, schedule, tercom_params, pmf_params)
 
 
 @functools.cache
-def programs(schedule: Schedule, tercom_params, points=False) -> Programs:
+def programs(schedule: Schedule, tercom_params, points=False, pmf_params=None) -> Programs:
     """Cached on the static pieces, so runs (and sweep points) of the same shape reuse one
-    trace and, per device, one compile."""
-    init = jax.vmap(partial(_init, tercom_params=tercom_params), (0, None, None))
-    block = jax.vmap(partial(_block, schedule=schedule, tercom_params=tercom_params), (0, 0, None, None, None))
+    trace and, per device, one compile. With `pmf_params` the point-mass filter does the
+    terrain aiding (tan.method = "pmf"), else TERCOM."""
+    static = dict(tercom_params=tercom_params, pmf_params=pmf_params)
+    init = jax.vmap(partial(_init, **static), (0, None, None))
+    block = jax.vmap(partial(_block, schedule=schedule, **static), (0, 0, None, None, None))
     if points:
         init = jax.vmap(init, (None, 0, 0))
         block = jax.vmap(block, (0, None, None, 0, 0))

@@ -83,10 +83,15 @@ def build_params(config: Config, terrain_map) -> Params:
     )
 
 
+def pmf_params(config: Config):
+    """The point-mass filter's static parameters when tan.method = "pmf", else None."""
+    return config.pmf.params(config.baro.params()) if config.tan.method == "pmf" else None
+
+
 def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Params]:
     """The programs and their inputs for one config: (Programs, Shared, Params)."""
     schedule = make_schedule(config, world.truth, world.terrain_map)
-    progs = programs(schedule, config.tercom.params())
+    progs = programs(schedule, config.tercom.params(), pmf_params=pmf_params(config))
     return progs, shared_inputs(config, world.truth, schedule), build_params(config, world.terrain_map)
 
 

@@ -8,7 +8,8 @@ phase, as dynamax's `_step` calls `_predict` and `_condition_on`:
     _strapdown        IMU errors, bias compensation, strapdown over the epoch's IMU samples
     filt.predict      the covariance over the epoch
     _aid_baro, _aid_odometer, _aid_nonholonomic, _aid_gps    each masked by its time window
-    _terrain_sample   the terrain profile sample under the vehicle
+    _terrain_sample   the terrain profile sample under the vehicle (TERCOM)
+    _pmf_sample       or the point-mass filter's prediction and update with that sample
 
 Noise is drawn inside the step from the track's keys (`sensors.noise_block`, counter-based
 on the global epoch and IMU sample), so a track's result depends on its key alone.
@@ -58,13 +59,27 @@ class SensorStates(NamedTuple):
     gps: sensors.GpsState
 
 
+class PmfTrack(NamedTuple):
+    """One track's point-mass filter: the grid, and what has accumulated since its last
+    sample: the INS's strapdown displacement (rad), the growth of the filter's position
+    covariance by its predictions (m^2), the time (s); active once the grid was set up."""
+
+    grid: tan.PmfState
+    dlat: jax.Array
+    dlon: jax.Array
+    q: jax.Array  # [2, 2]
+    dt: jax.Array
+    active: jax.Array
+
+
 class TrackState(NamedTuple):
-    """One track between epochs: the filter's estimate, the sensors' error states and the
-    terrain profile."""
+    """One track between epochs: the filter's estimate, the sensors' error states, the
+    terrain profile (TERCOM) and the point-mass filter (None unless tan.method = "pmf")."""
 
     estimate: filt.Estimate
     sensors: SensorStates
     profile: tan.Profile
+    pmf: PmfTrack | None = None
 
 
 class EpochRecord(NamedTuple):
@@ -100,11 +115,21 @@ def noise_keys(key) -> NoiseKeys:
     return NoiseKeys(*(jax.random.fold_in(key, i) for i in range(len(NoiseKeys._fields))))
 
 
-def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, tercom_params) -> TrackState:
+def _pmf_start(est: filt.Estimate, pmf_params, grid=None) -> PmfTrack:
+    """A point-mass filter set up from the filter's estimate (its position covariance), the
+    baro bias posterior of `grid` kept when given; nothing accumulated."""
+    bias = {} if grid is None else dict(zip(("bias_mean", "bias_var"), tan.pmf_moments(grid)[3:]))
+    start = tan.pmf_init(est.nav.lat, est.nav.lon, est.P[:2, :2], pmf_params, **bias)
+    zero = jnp.zeros(())
+    return PmfTrack(start, zero, zero, jnp.zeros((2, 2)), zero, jnp.zeros((), bool))
+
+
+def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, tercom_params, pmf_params=None) -> TrackState:
     """A track at t = 0: its initial estimate errors and sensor turn-on errors."""
     k_imu, k_baro, k_odometer, k_gps, k_estimate = jax.random.split(keys.init, 5)
+    estimate = filt.init_estimate(k_estimate, nav0, params.filter)
     return TrackState(
-        estimate=filt.init_estimate(k_estimate, nav0, params.filter),
+        estimate=estimate,
         sensors=SensorStates(
             imu=sensors.init_imu(k_imu, params.imu),
             baro=sensors.init_baro(k_baro, params.baro),
@@ -112,6 +137,7 @@ def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, tercom_param
             gps=sensors.init_gps(k_gps, params.gps),
         ),
         profile=tan.profile_init(tercom_params),
+        pmf=None if pmf_params is None else _pmf_start(estimate, pmf_params),
     )
 
 
@@ -187,22 +213,53 @@ def _aid_gps(est, gps, inputs: EpochInputs, key, params: Params, shape):
     return est, gps
 
 
+def _ground(est, h_baro, params: Params):
+    """The terrain height under the vehicle: the baro reading, its first-order lag removed
+    (it reads h - tau dh/dt = h + tau v_D), minus the sensor height."""
+    return h_baro - params.baro.delay_tau * est.nav.v_ned[2] - params.sensor_height_m
+
+
 def _terrain_sample(profile, est, nav_prior, h_baro, inputs: EpochInputs, params: Params):
     """Keep the stored profile consistent with the corrected INS (the epoch's updates moved
-    it from `nav_prior`), then sample the terrain height under the vehicle: the baro
-    reading, its first-order lag removed (it reads h - tau dh/dt = h + tau v_D), minus the
-    sensor height."""
+    it from `nav_prior`), then push the terrain sample under the vehicle."""
     profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
-    ground = h_baro - params.baro.delay_tau * est.nav.v_ned[2] - params.sensor_height_m
-    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, ground)
+    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, _ground(est, h_baro, params))
     return jax.tree.map(lambda a, b: jnp.where(inputs.aids.terrain_sample, a, b), pushed, profile)
 
 
-def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape):
+def _pmf_sample(pmf: PmfTrack, start, predicted, est, h_baro, inputs: EpochInputs, params: Params, shape, pmf_params):
+    """Accumulate the epoch's strapdown displacement (`start` -> `predicted` INS, the aids'
+    corrections excluded: the grid holds absolute positions) and the growth of the filter's
+    position covariance by its prediction; at a sample epoch, predict the grid with them,
+    update it with the terrain sample and regrid (the first sample sets it up from the
+    filter instead of predicting). The sample test is shared by all tracks: a real branch."""
+    pmf = pmf._replace(
+        dlat=pmf.dlat + predicted.nav.lat - start.nav.lat,
+        dlon=pmf.dlon + predicted.nav.lon - start.nav.lon,
+        q=pmf.q + predicted.P[:2, :2] - start.P[:2, :2],
+        dt=pmf.dt + shape.dt_epoch,
+    )
+
+    def _sample(pmf):
+        moved = tan.pmf_predict(pmf.grid, pmf.dlat, pmf.dlon, pmf.q, pmf.dt, pmf_params)
+        fresh = _pmf_start(est, pmf_params).grid
+        grid = jax.tree.map(lambda a, b: jnp.where(pmf.active, a, b), moved, fresh)
+        grid = tan.pmf_update(grid, params.terrain, _ground(est, h_baro, params), pmf_params)
+        grid = tan.pmf_regrid(grid, pmf_params)
+        zero = jnp.zeros(())
+        return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool))
+
+    return jax.lax.cond(inputs.aids.terrain_sample, _sample, lambda pmf: pmf, pmf)
+
+
+def epoch_step(
+    state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape, pmf_params=None
+):
     """One filter epoch of one track: strapdown, predict, then each aid at the epoch end."""
     sens = state.sensors
     est, imu, f_mean, w_mean = _strapdown(state.estimate, sens.imu, inputs, keys.imu, params, shape)
     est = filt.predict(est, f_mean, w_mean, shape.dt_epoch, params.filter)
+    predicted = est
     nav_prior = est.nav
     est, baro, h_baro = _aid_baro(est, sens.baro, inputs, keys.baro, params, shape)
     est, odometer = _aid_odometer(est, sens.odometer, inputs, keys.odometer, params, shape)
@@ -210,10 +267,12 @@ def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: 
     gps = sens.gps
     if shape.gps:
         est, gps = _aid_gps(est, gps, inputs, keys.gps, params, shape)
-    profile = state.profile
-    if shape.terrain:
+    profile, pmf = state.profile, state.pmf
+    if shape.terrain and pmf_params is None:
         profile = _terrain_sample(profile, est, nav_prior, h_baro, inputs, params)
-    return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), profile)
+    elif shape.terrain:
+        pmf = _pmf_sample(pmf, state.estimate, predicted, est, h_baro, inputs, params, shape, pmf_params)
+    return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), profile, pmf)
 
 
 def epoch_record(est: filt.Estimate, truth: TruthSample, C_true) -> EpochRecord:
@@ -247,8 +306,34 @@ def _terrain_fix(state: TrackState, truth: TruthSample, enabled, params: Params,
     return state._replace(estimate=est, profile=profile), record
 
 
+def _pmf_fix(state: TrackState, truth: TruthSample, enabled, params: Params, pmf_params):
+    """The point-mass filter's information gain as a N/E fix at a block end, masked by the
+    terrain-aiding window; once the filter takes it, the grid restarts from the filter's
+    posterior (so no information is handed twice), keeping the baro bias. The FixRecord's
+    checks in TERCOM's slots: full = set up, unique = unimodal, conditioned = positive
+    definite gain, in_gate = taken by the filter's gate; the rest True. -> (state, FixRecord)."""
+    est, pmf = state.estimate, state.pmf
+    fix = tan.pmf_fix(pmf.grid, est.nav.lat, est.nav.lon, pmf_params)
+    offered = enabled & pmf.active & fix.accepted
+    est, info = filt.update_position_fix(est, fix, params.filter, offered)
+    used = info.accepted & offered
+    restart = _pmf_start(est, pmf_params, pmf.grid)._replace(active=jnp.ones((), bool))
+    pmf = jax.tree.map(lambda a, b: jnp.where(used, a, b), restart, pmf)
+    error = earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, fix.lat, fix.lon, truth.h)[:2]
+    yes = jnp.ones((), bool)
+    checks = jnp.stack([state.pmf.active, yes, yes, fix.unimodal, yes, fix.gain_pd, used]) & enabled
+    return state._replace(estimate=est, pmf=pmf), FixRecord(used, jnp.where(used, error, jnp.nan), checks)
+
+
 def block_step(
-    state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Params, schedule: Schedule, tercom_params
+    state: TrackState,
+    keys: NoiseKeys,
+    b,
+    shared: Shared,
+    params: Params,
+    schedule: Schedule,
+    tercom_params,
+    pmf_params=None,
 ):
     """Block b of one track: its output epochs, then the terrain fix at its end.
 
@@ -256,7 +341,7 @@ def block_step(
     """
     at = lambda a: jax.lax.dynamic_index_in_dim(a, b, keepdims=False)
     epochs = jax.tree.map(at, shared.epochs)  # each leaf [O, E, ...]
-    step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch), None)
+    step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch, pmf_params), None)
 
     def _output(s, xs):
         inputs, C_true = xs
@@ -269,5 +354,8 @@ def block_step(
         none = FixRecord(accepted=jnp.zeros((), bool), error=jnp.full(2, jnp.nan), checks=jnp.zeros(N_CHECKS, bool))
         return state, BlockOutput(record, none)
     truth = jax.tree.map(lambda a: a[-1, -1], epochs.truth)
-    state, fix = _terrain_fix(state, truth, at(shared.fix_enabled), params, tercom_params)
+    if pmf_params is None:
+        state, fix = _terrain_fix(state, truth, at(shared.fix_enabled), params, tercom_params)
+    else:
+        state, fix = _pmf_fix(state, truth, at(shared.fix_enabled), params, pmf_params)
     return state, BlockOutput(record, fix)

@@ -1,5 +1,6 @@
 """Terrain-aided navigation for land vehicles: TERCOM profile correlation and the point-mass filter."""
 
+from tanjax.tan.method import METHODS, TanConfig
 from tanjax.tan.pmf import (
     PmfConfig,
     PmfFix,
@@ -28,6 +29,7 @@ from tanjax.tan.tercom import (
 )
 
 __all__ = [
+    "METHODS",
     "METRICS",
     "PmfConfig",
     "PmfFix",
@@ -35,6 +37,7 @@ __all__ = [
     "PmfParams",
     "PmfState",
     "Profile",
+    "TanConfig",
     "TercomChecks",
     "TercomConfig",
     "TercomFix",

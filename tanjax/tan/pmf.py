@@ -38,12 +38,18 @@ S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2:
 
 exact Kalman in b for each x. Grid points off the map get zero mass (the vehicle is on it).
 
+Initialisation (`pmf_init`): N(0, P) sampled at the points of a grid spanning
++-clip(k sigma, floor, cap); what a capped span leaves outside becomes the uniform floor,
+and `prior_cov` is the covariance that the grid actually holds.
+
 Regrid (`pmf_regrid`): the grid is recentred on the posterior mean and spans
 +-clip(k sigma, floor, cap) per axis (sigma from the posterior covariance); the spacing is
 kept while within a factor `resize_ratio` of that span's (the centre then moves by whole
-cells, and the copy is exact); otherwise the density is interpolated bilinearly. Mass
-outside the new grid and a fraction `reseed_fraction` of the whole are spread uniformly,
-so a mode that the grid lost (a false lock) can be found again.
+cells, and the copy is exact); otherwise, per axis, the density is interpolated linearly
+when the grid gets finer and the masses are splatted linearly when it gets coarser (a
+narrow mode keeps its mass and mean). Mass outside the new grid and a fraction
+`reseed_fraction` of the whole are spread uniformly, so a mode that the grid lost (a
+false lock) can be found again.
 
 Hand-over (`pmf_fix`): the information that the terrain added, in information form,
 
