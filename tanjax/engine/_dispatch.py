@@ -66,20 +66,21 @@ class Programs(NamedTuple):
         return int(self.points)
 
 
-def _init(key, shared, params, tercom_params):
-    return init_track(noise_keys(key), shared.nav0, params, tercom_params)
+def _init(key, shared, params, method):
+    return init_track(noise_keys(key), shared.nav0, params, method)
 
 
-def _block(state, key, b, shared, params, schedule, tercom_params):
-    return block_step(state, noise_keys(key), b, shared, params, schedule, tercom_params)
+def _block(state, key, b, shared, params, schedule, method):
+    return block_step(state, noise_keys(key), b, shared, params, schedule, method)
 
 
 @functools.cache
-def programs(schedule: Schedule, tercom_params, points=False) -> Programs:
-    """Cached on the static pieces, so runs (and sweep points) of the same shape reuse one
+def programs(schedule: Schedule, method, points=False) -> Programs:
+    """Cached on the static pieces (the schedule and the terrain-aiding method's static
+    parameters, `method_params`), so runs (and sweep points) of the same shape reuse one
     trace and, per device, one compile."""
-    init = jax.vmap(partial(_init, tercom_params=tercom_params), (0, None, None))
-    block = jax.vmap(partial(_block, schedule=schedule, tercom_params=tercom_params), (0, 0, None, None, None))
+    init = jax.vmap(partial(_init, method=method), (0, None, None))
+    block = jax.vmap(partial(_block, schedule=schedule, method=method), (0, 0, None, None, None))
     if points:
         init = jax.vmap(init, (None, 0, 0))
         block = jax.vmap(block, (0, None, None, 0, 0))

@@ -89,10 +89,21 @@ def build_params(config: Config, terrain_map) -> Params:
     )
 
 
+def method_params(config: Config):
+    """The static parameters of the config's terrain-aiding method (`[tan] method`): they
+    select its functions (engine/_tan.py) and its compiled program."""
+    baro = config.baro.params()
+    return {
+        "tercom": lambda: config.tercom.params(),
+        "pmf": lambda: config.pmf.params(baro),
+        "sitan": lambda: config.sitan.params(baro.noise_sigma),
+    }[config.tan.method]()
+
+
 def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Params]:
     """The programs and their inputs for one config: (Programs, Shared, Params)."""
     schedule = make_schedule(config, world.truth, world.terrain_map)
-    progs = programs(schedule, config.tercom.params())
+    progs = programs(schedule, method_params(config))
     return progs, shared_inputs(config, world.truth, schedule), build_params(config, world.terrain_map)
 
 

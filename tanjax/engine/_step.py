@@ -8,7 +8,7 @@ phase, as dynamax's `_step` calls `_predict` and `_condition_on`:
     _strapdown        IMU errors, bias compensation, strapdown over the epoch's IMU samples
     filt.predict      the covariance over the epoch
     _aid_baro, _aid_odometer, _aid_nonholonomic, _aid_gps    each masked by its time window
-    _terrain_sample   the terrain profile sample under the vehicle
+    the terrain-aiding method's sample (engine/_tan.py: TERCOM, point-mass filter, SITAN)
 
 Noise is drawn inside the step from the track's keys (`sensors.noise_block`, counter-based
 on the global epoch and IMU sample), so a track's result depends on its key alone.
@@ -19,9 +19,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from tanjax import earth, ins, sensors, tan
+from tanjax import earth, ins, sensors
 from tanjax import filter as filt
 from tanjax.engine._schedule import EpochInputs, EpochShape, Schedule, Shared, TruthSample
+from tanjax.engine._tan import N_CHECKS, FixRecord, Sample, method_of
 from tanjax.rotations import dot3, mat3, rotvec_log
 from tanjax.terrain import TerrainMap
 
@@ -60,11 +61,11 @@ class SensorStates(NamedTuple):
 
 class TrackState(NamedTuple):
     """One track between epochs: the filter's estimate, the sensors' error states and the
-    terrain profile."""
+    terrain-aiding method's state (a TERCOM profile, a point-mass grid or SITAN's bank)."""
 
     estimate: filt.Estimate
     sensors: SensorStates
-    profile: tan.Profile
+    tan: object
 
 
 class EpochRecord(NamedTuple):
@@ -78,14 +79,6 @@ class EpochRecord(NamedTuple):
     att_sigma: jax.Array
 
 
-class FixRecord(NamedTuple):
-    """One terrain fix attempt of one track."""
-
-    accepted: jax.Array  # bool: used by the filter
-    error: jax.Array  # [2] fix minus truth, N/E (m); NaN where no fix was used
-    checks: jax.Array  # [7] the TERCOM acceptance checks (tan.TercomChecks order)
-
-
 class BlockOutput(NamedTuple):
     """One track's record of one block: its O output epochs and its fix attempt."""
 
@@ -93,25 +86,24 @@ class BlockOutput(NamedTuple):
     fix: FixRecord
 
 
-N_CHECKS = len(tan.TercomChecks._fields)
-
-
 def noise_keys(key) -> NoiseKeys:
     return NoiseKeys(*(jax.random.fold_in(key, i) for i in range(len(NoiseKeys._fields))))
 
 
-def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, tercom_params) -> TrackState:
-    """A track at t = 0: its initial estimate errors and sensor turn-on errors."""
+def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, method) -> TrackState:
+    """A track at t = 0: its initial estimate errors, sensor turn-on errors and the state of
+    the terrain-aiding method whose static parameters are `method`."""
     k_imu, k_baro, k_odometer, k_gps, k_estimate = jax.random.split(keys.init, 5)
+    estimate = filt.init_estimate(k_estimate, nav0, params.filter)
     return TrackState(
-        estimate=filt.init_estimate(k_estimate, nav0, params.filter),
+        estimate=estimate,
         sensors=SensorStates(
             imu=sensors.init_imu(k_imu, params.imu),
             baro=sensors.init_baro(k_baro, params.baro),
             odometer=sensors.init_odometer(k_odometer, params.odometer),
             gps=sensors.init_gps(k_gps, params.gps),
         ),
-        profile=tan.profile_init(tercom_params),
+        tan=method_of(method).init(method, estimate),
     )
 
 
@@ -187,33 +179,30 @@ def _aid_gps(est, gps, inputs: EpochInputs, key, params: Params, shape):
     return est, gps
 
 
-def _terrain_sample(profile, est, nav_prior, h_baro, inputs: EpochInputs, params: Params):
-    """Keep the stored profile consistent with the corrected INS (the epoch's updates moved
-    it from `nav_prior`), then sample the terrain height under the vehicle: the baro
-    reading, its first-order lag removed (it reads h - tau dh/dt = h + tau v_D), minus the
-    sensor height."""
-    profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
-    ground = h_baro - params.baro.delay_tau * est.nav.v_ned[2] - params.sensor_height_m
-    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, ground)
-    return jax.tree.map(lambda a, b: jnp.where(inputs.aids.terrain_sample, a, b), pushed, profile)
+def _ground(est, h_baro, params: Params):
+    """The terrain height under the vehicle: the baro reading, its first-order lag removed
+    (it reads h - tau dh/dt = h + tau v_D), minus the sensor height."""
+    return h_baro - params.baro.delay_tau * est.nav.v_ned[2] - params.sensor_height_m
 
 
-def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape):
-    """One filter epoch of one track: strapdown, predict, then each aid at the epoch end."""
+def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape, method):
+    """One filter epoch of one track: strapdown, predict, then each aid at the epoch end,
+    the terrain-aiding method (`method`, its static parameters) last."""
     sens = state.sensors
     est, imu, f_mean, w_mean = _strapdown(state.estimate, sens.imu, inputs, keys.imu, params, shape)
-    est = filt.predict(est, f_mean, w_mean, shape.dt_epoch, params.filter)
-    nav_prior = est.nav
-    est, baro, h_baro = _aid_baro(est, sens.baro, inputs, keys.baro, params, shape)
+    predicted = filt.predict(est, f_mean, w_mean, shape.dt_epoch, params.filter)
+    est, baro, h_baro = _aid_baro(predicted, sens.baro, inputs, keys.baro, params, shape)
     est, odometer = _aid_odometer(est, sens.odometer, inputs, keys.odometer, params, shape)
     est = _aid_nonholonomic(est, inputs, params)
     gps = sens.gps
     if shape.gps:
         est, gps = _aid_gps(est, gps, inputs, keys.gps, params, shape)
-    profile = state.profile
+    tan_state = state.tan
     if shape.terrain:
-        profile = _terrain_sample(profile, est, nav_prior, h_baro, inputs, params)
-    return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), profile)
+        sample = Sample(state.estimate, predicted, est, _ground(est, h_baro, params), inputs.aids.terrain_sample,
+                        shape.dt_epoch)  # fmt: skip
+        tan_state, est = method_of(method).sample(method, tan_state, sample, params)
+    return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), tan_state)
 
 
 def epoch_record(est: filt.Estimate, truth: TruthSample) -> EpochRecord:
@@ -230,33 +219,14 @@ def epoch_record(est: filt.Estimate, truth: TruthSample) -> EpochRecord:
     )
 
 
-def _terrain_fix(state: TrackState, truth: TruthSample, enabled, params: Params, tercom_params):
-    """The TERCOM fix at a block end, masked by the terrain-aiding window. -> (state, FixRecord)."""
-    est = state.estimate
-    fix = tan.tercom_fix(params.terrain, state.profile, tercom_params, est.P[:2, :2])
-    nav_prior = est.nav
-    if tercom_params.height_fix:  # N/E/D fix: the vertical channel from the map
-        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m)
-        est, info = filt.update_position_fix(est, fix3, params.filter, enabled & fix.accepted & fix.height_accepted)
-    else:
-        est, info = filt.update_position_fix(est, fix, params.filter, enabled & fix.accepted)
-    profile = tan.profile_shift(state.profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
-    error = earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, fix.lat, fix.lon, truth.h)[:2]
-    used = info.accepted & enabled & fix.accepted
-    record = FixRecord(accepted=used, error=jnp.where(used, error, jnp.nan), checks=jnp.stack(fix.checks) & enabled)
-    return state._replace(estimate=est, profile=profile), record
-
-
-def block_step(
-    state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Params, schedule: Schedule, tercom_params
-):
+def block_step(state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Params, schedule: Schedule, method):
     """Block b of one track: its output epochs, then the terrain fix at its end.
 
     b may be traced: one compile serves every block. -> (state, BlockOutput).
     """
     at = lambda a: jax.lax.dynamic_index_in_dim(a, b, keepdims=False)
     epochs = jax.tree.map(at, shared.epochs)  # each leaf [O, E, ...]
-    step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch), None)
+    step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch, method), None)
 
     def _output(s, inputs):
         s, _ = jax.lax.scan(step, s, inputs)
@@ -267,5 +237,6 @@ def block_step(
         none = FixRecord(accepted=jnp.zeros((), bool), error=jnp.full(2, jnp.nan), checks=jnp.zeros(N_CHECKS, bool))
         return state, BlockOutput(record, none)
     truth = jax.tree.map(lambda a: a[-1, -1], epochs.truth)
-    state, fix = _terrain_fix(state, truth, at(shared.fix_enabled), params, tercom_params)
-    return state, BlockOutput(record, fix)
+    enabled = at(shared.fix_enabled)
+    tan_state, est, fix = method_of(method).fix(method, state.tan, state.estimate, truth, enabled, params)
+    return state._replace(estimate=est, tan=tan_state), BlockOutput(record, fix)
