@@ -213,7 +213,8 @@ def _sitan_sample(method, st: SitanTrack, s: Sample, params):
 def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params):
     """At a block end: acquiring, the bank's collapse test, and on a collapse its information
     gain as a N/E fix, after which SITAN tracks; tracking, a lost lock (the windowed NIS)
-    re-seeds the bank from the filter's covariance. The checks in TERCOM's slots: full =
+    re-opens the search (reopen_sigma_m added to the filter's position sigma) and re-seeds
+    the bank from it. The checks in TERCOM's slots: full =
     acquiring, unique = collapsed, conditioned = positive definite gain, in_gate = taken by
     the filter's gate; on_map = the lock held; the rest True."""
     bank_fix = tan.sitan.bank_fix(st.bank, method)
@@ -223,10 +224,12 @@ def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params):
     offered = enabled & acquiring & bank_fix.collapsed
     est, info = filt.update_position_fix(est, filt.PositionFix(lat, lon, bank_fix.R), params.filter, offered)
     used = info.accepted & offered
-    lost = st.tracking & tan.sitan.lock_lost(st.lock, method)
+    lost = enabled & st.tracking & tan.sitan.lock_lost(st.lock, method)
+    reopened = est._replace(P=est.P.at[:2, :2].add(method.reopen_sigma_m**2 * jnp.eye(2)))
+    est = _where(lost, reopened, est)
     restart = _sitan_init(method, est)
     st = _where(used, restart._replace(tracking=jnp.ones((), bool)), st)
-    st = _where(enabled & lost, restart, st)
+    st = _where(lost, restart, st)
     yes = jnp.ones((), bool)
     checks = jnp.stack([acquiring, ~lost, yes, bank_fix.collapsed, yes, bank_fix.collapsed, used]) & enabled
     error = jnp.where(used, _fix_error(truth, lat, lon), jnp.nan)

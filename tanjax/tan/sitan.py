@@ -40,8 +40,9 @@ information form, R^-1 = P_post^-1 - P_seed^-1, z = R (P_post^-1 m_post - P_seed
 on terrain that repeats itself, nothing is handed over.
 
 Lock monitor (`lock_update`). The mean normalised innovation squared nu^2 / S of the last
-`lock_window` tracking updates; above `lock_nis_max` the track has lost lock and the caller
-re-seeds the bank.
+`lock_window` tracking updates; above `lock_nis_max` the track has lost lock: the filter's
+position is then not what its covariance says, so the caller re-opens the search, adding
+`reopen_sigma_m`^2 to the filter's N/E position variances, and re-seeds the bank from that.
 """
 
 from dataclasses import dataclass, field
@@ -80,6 +81,10 @@ class SitanConfig:
     lock_nis_max: float = field(
         default=3.0, metadata={"min": 1.0, "max": 100.0, "doc": "mean NIS above which the lock is lost"}
     )
+    reopen_sigma_m: float = field(
+        default=100.0,
+        metadata={"min": 0.0, "max": 1e5, "doc": "after a lost lock, added to the position sigma before re-seeding"},
+    )
 
     def params(self, baro_noise_sigma_m) -> "SitanParams":
         return SitanParams(
@@ -93,6 +98,7 @@ class SitanConfig:
             collapse_weight=float(self.collapse_weight),
             lock_window=int(self.lock_window),
             lock_nis_max=float(self.lock_nis_max),
+            reopen_sigma_m=float(self.reopen_sigma_m),
         )
 
 
@@ -109,6 +115,7 @@ class SitanParams(NamedTuple):
     collapse_weight: float
     lock_window: int
     lock_nis_max: float
+    reopen_sigma_m: float
 
 
 class Plane(NamedTuple):
