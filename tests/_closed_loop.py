@@ -91,7 +91,7 @@ class Record(NamedTuple):
 
 
 _FIX_STREAM = 1000  # fold_in index of the test-only position fix noise (beyond the engine's streams)
-_TERCOM = tan.TercomConfig().params()  # the profile is carried but never sampled (terrain off)
+_TERCOM = tan.TercomConfig().params()  # the method's state is carried but never sampled (terrain off)
 
 
 def _epoch_inputs(traj: Trajectory, aids: Aids, imu_per_epoch):
@@ -122,7 +122,7 @@ def _track(key, traj: Trajectory, params: engine.Params, aids: Aids, shape: engi
     inputs = _epoch_inputs(traj, aids, shape.imu_per_epoch)
 
     def _epoch(state, inputs):
-        state = engine.epoch_step(state, inputs, keys, params, shape)  # the engine's own epoch
+        state = engine.epoch_step(state, inputs, keys, params, shape, _TERCOM)  # the engine's own epoch
         tr, e = inputs.truth, inputs.epoch
         dn = aids.fix_sigma * jax.random.normal(jax.random.fold_in(k_fix, e), (3,))
         lat, lon, h = earth.ned_offset_to_geodetic(tr.lat, tr.lon, tr.h, dn)

@@ -60,7 +60,8 @@ def test_progress_advances_with_simulated_time(small_config, small_truth, monkey
 
 def test_second_run_of_the_same_shape_does_not_retrace(reference, small_config, small_truth):
     progs = engine.programs(
-        engine.make_schedule(small_config, small_truth.truth, small_truth.terrain_map), small_config.tercom.params()
+        engine.make_schedule(small_config, small_truth.truth, small_truth.terrain_map),
+        engine.method_params(small_config),
     )
     before = progs.block._cache_size()  # one entry per device and chunk shape run so far
     again = _run(small_config, small_truth, seed=99)  # new keys, same shapes

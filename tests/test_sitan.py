@@ -48,9 +48,9 @@ def test_tracking_update_on_a_plane_is_the_linear_kalman_update():
     lin = sitan.tracking_measurement(plane, z, 17, PARAMS)
     est, info = filt.error_update(_estimate(lat, lon, P), lin, True, FP)
     assert bool(info.accepted)
-    # The linear Kalman update with H = (g, 0, ...), R = sigma^2 + sigma_fit^2, residual
+    # The linear Kalman update with H = (g_N, g_E, 1, 0, ...), R = sigma^2 + sigma_fit^2, residual
     # a - z (NumPy, standard form; the filter's Joseph form agrees to round-off).
-    H = np.r_[np.asarray(plane.slope), np.zeros(15)]
+    H = np.r_[np.asarray(plane.slope), 1.0, np.zeros(14)]
     Pn = np.asarray(P)
     S = H @ Pn @ H + PARAMS.measurement_var + float(plane.residual_var)
     K = Pn @ H / S
@@ -86,7 +86,7 @@ def _drive(m, offset_ne, n=120, seed=0):
 def _run_bank(m, offset_ne, P_ne):
     bank = sitan.bank_init(jnp.asarray(P_ne), PARAMS)
     lat, lon, z = _drive(m, offset_ne)
-    step = jax.jit(lambda b, x: (sitan.bank_update(b, m, x[0], x[1], x[2], PARAMS), None))
+    step = jax.jit(lambda b, x: (sitan.bank_update(b, m, x[0], x[1], x[2], 0.0, PARAMS), None))
     bank, _ = jax.lax.scan(step, bank, jnp.stack([lat, lon, z], axis=1))
     return bank
 

@@ -303,10 +303,8 @@ def test_interrupted_sweep_resumes_without_touching_finished_points(base_dir, sw
     assert _snapshot(out) == after
     # one compile served the sweep, the interrupted run and its resumption
     schedule = engine.make_schedule(*_first_point_inputs(base_dir))
-    tercom_params = load_config(base_dir / "base.toml").tercom.params()
-    assert engine.programs(schedule, tercom_params, points=True).block._cache_size() == len(
-        jax.devices()
-    )  # one per device
+    method = engine.method_params(load_config(base_dir / "base.toml"))
+    assert engine.programs(schedule, method, points=True).block._cache_size() == len(jax.devices())  # one per device
 
 
 def _first_point_inputs(base_dir):

@@ -33,6 +33,7 @@ from tanjax.engine._run import (
     build_params,
     compile_tracks,
     load_map,
+    method_params,
     run,
     simulate_truth,
 )
@@ -52,7 +53,6 @@ from tanjax.engine._schedule import (
 from tanjax.engine._step import (
     BlockOutput,
     EpochRecord,
-    FixRecord,
     NoiseKeys,
     Params,
     SensorStates,
@@ -63,6 +63,7 @@ from tanjax.engine._step import (
     init_track,
     noise_keys,
 )
+from tanjax.engine._tan import METHODS, FixRecord, Method, PmfTrack, Sample, SitanTrack, method_of
 
 __all__ = [
     "AidMasks",
@@ -72,15 +73,20 @@ __all__ = [
     "EpochRecord",
     "EpochShape",
     "FixRecord",
+    "METHODS",
+    "Method",
     "NoiseKeys",
     "Params",
+    "PmfTrack",
     "Programs",
     "Progress",
     "Recorder",
     "Results",
+    "Sample",
     "Schedule",
     "SensorStates",
     "Shared",
+    "SitanTrack",
     "TrackOutput",
     "TrackState",
     "TruthSample",
@@ -97,8 +103,10 @@ __all__ = [
     "init_track",
     "load_map",
     "make_schedule",
+    "method_of",
     "noise_keys",
     "output_times",
+    "method_params",
     "posterior_bound",
     "programs",
     "run",

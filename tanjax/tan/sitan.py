@@ -15,19 +15,24 @@ a the mean height and g the mean slope over the uncertainty; sigma_fit^2 is the
 linearisation error. Unlike the point gradient, the plane does not chase the slope of a
 single cell, and its error is counted.
 
-Tracking (`tracking_measurement`). A terrain sample z (barometric height, its lag removed,
-minus the sensor height, as for TERCOM) is the scalar measurement
+Tracking (`tracking_measurement`). A land vehicle has zero terrain clearance: the INS height
+minus the sensor height, z = h^ - s, is the ground height under it, and the terrain sample
+is the scalar measurement
 
-    residual = a - z = g^T dp_NE + v,   R = sigma_baro^2 + sigma_fit^2 + sigma_map^2,
+    residual = a - z = g^T dp_NE + dp_D + v,   R = sigma_0^2 + sigma_fit^2 + sigma_map^2,
 
-H = (g_N, g_E) on the filter's position error (estimate minus truth). It is applied only
-when the plane carries information, g^T P_NE g >= min_information R: on flat ground never.
+H = (g_N, g_E, 1) on the filter's position error (estimate minus truth; dp_D = h - h^), so
+the barometer's slow errors reach it only through the filter's height, as the filter models
+them, and sigma_0 is the barometer's white noise (the resolution of a height). It is
+applied only when the plane carries information, g^T P_NE g >= min_information R: on flat
+ground never.
 
 Acquisition (`bank_*`). M = b^2 reduced-order filters of the N/E position are seeded on a
 b x b grid over the +-bank_sigma_k ellipse of the filter's position covariance P, each with
 the covariance (bank_sigma_k / (b - 1))^2 P of its share of it. Each member runs the tracking
 update about its own position, and accumulates the log-likelihood of its innovations,
-log w += log N(nu; 0, S). The bank collapses when the best member, together with the
+log w += log N(nu; 0, S), with the filter's height variance in S (the INS height error is
+common to all members). The bank collapses when the best member, together with the
 members that converged onto its position (within the 99 % gate), holds `collapse_weight` of
 the normalised weight; the winner's terrain information is handed to the filter as a N/E fix in
 information form, R^-1 = P_post^-1 - P_seed^-1, z = R (P_post^-1 m_post - P_seed^-1 m_seed)
@@ -35,11 +40,11 @@ information form, R^-1 = P_post^-1 - P_seed^-1, z = R (P_post^-1 m_post - P_seed
 on terrain that repeats itself, nothing is handed over.
 
 Lock monitor (`lock_update`). The mean normalised innovation squared nu^2 / S of the last
-`lock_window` tracking updates; above `lock_nis_max` the track has lost lock and the caller
-re-seeds the bank.
+`lock_window` tracking updates; above `lock_nis_max` the track has lost lock: the filter's
+position is then not what its covariance says, so the caller re-opens the search, adding
+`reopen_sigma_m`^2 to the filter's N/E position variances, and re-seeds the bank from that.
 """
 
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -76,12 +81,10 @@ class SitanConfig:
     lock_nis_max: float = field(
         default=3.0, metadata={"min": 1.0, "max": 100.0, "doc": "mean NIS above which the lock is lost"}
     )
-
-    def __post_init__(self):
-        for f in self.__dataclass_fields__.values():
-            meta, value = f.metadata, getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and meta["min"] <= value <= meta["max"]):
-                raise ValueError(f"sitan.{f.name} = {value!r}: expected a number in {meta['min']} .. {meta['max']}")
+    reopen_sigma_m: float = field(
+        default=100.0,
+        metadata={"min": 0.0, "max": 1e5, "doc": "after a lost lock, added to the position sigma before re-seeding"},
+    )
 
     def params(self, baro_noise_sigma_m) -> "SitanParams":
         return SitanParams(
@@ -95,6 +98,7 @@ class SitanConfig:
             collapse_weight=float(self.collapse_weight),
             lock_window=int(self.lock_window),
             lock_nis_max=float(self.lock_nis_max),
+            reopen_sigma_m=float(self.reopen_sigma_m),
         )
 
 
@@ -111,6 +115,7 @@ class SitanParams(NamedTuple):
     collapse_weight: float
     lock_window: int
     lock_nis_max: float
+    reopen_sigma_m: float
 
 
 class Plane(NamedTuple):
@@ -164,8 +169,8 @@ def plane_fit(terrain_map: terrain.TerrainMap, lat, lon, P_ne, params: SitanPara
 
 
 def tracking_measurement(plane: Plane, z, n_states, params: SitanParams) -> Linearized:
-    """The terrain sample z (m) as the filter's scalar measurement about the plane."""
-    H = jnp.zeros((1, n_states)).at[0, :2].set(plane.slope)
+    """The terrain sample z = h^ - s (m) as the filter's scalar measurement about the plane."""
+    H = jnp.zeros((1, n_states)).at[0, :2].set(plane.slope).at[0, 2].set(1.0)
     R = jnp.reshape(params.measurement_var + plane.residual_var, (1,))
     return Linearized(residual=jnp.reshape(plane.height - z, (1,)), H=H, R=R, valid=jnp.ones(1, bool))
 
@@ -196,13 +201,13 @@ def bank_predict(bank: Bank, Q_ne) -> Bank:
     return bank._replace(P=bank.P + Q_ne, seed_P=bank.seed_P + Q_ne)
 
 
-def _member_update(correction, P, terrain_map, lat, lon, z, params):
+def _member_update(correction, P, terrain_map, lat, lon, z, height_var, params):
     """One member's tracking update about its own position: (correction, P, log-likelihood)."""
     d = jnp.concatenate([correction, jnp.zeros(1)])
     lat_i, lon_i, _ = earth.ned_offset_to_geodetic(lat, lon, 0.0, d)
     plane = plane_fit(terrain_map, lat_i, lon_i, P, params)
     g = plane.slope
-    S = g @ P @ g + params.measurement_var + plane.residual_var
+    S = g @ P @ g + params.measurement_var + plane.residual_var + height_var
     nu = plane.height - z  # the member's position minus the truth, seen through the plane
     K = P @ g / S
     correction = correction - K * nu  # closed loop: remove the estimated error
@@ -210,10 +215,13 @@ def _member_update(correction, P, terrain_map, lat, lon, z, params):
     return correction, 0.5 * (P + P.T), -0.5 * (nu**2 / S + jnp.log(2 * jnp.pi * S))
 
 
-def bank_update(bank: Bank, terrain_map: terrain.TerrainMap, lat, lon, z, params: SitanParams, enabled=True) -> Bank:
-    """Every member's tracking update with the terrain sample z at the INS position (lat, lon)."""
-    correction, P, loglik = jax.vmap(_member_update, (0, 0, None, None, None, None, None))(
-        bank.correction, bank.P, terrain_map, lat, lon, z, params
+def bank_update(
+    bank: Bank, terrain_map: terrain.TerrainMap, lat, lon, z, height_var, params: SitanParams, enabled=True
+) -> Bank:
+    """Every member's tracking update with the terrain sample z at the INS position (lat, lon);
+    height_var is the variance of the INS height error (the filter's)."""
+    correction, P, loglik = jax.vmap(_member_update, (0, 0, None, None, None, None, None, None))(
+        bank.correction, bank.P, terrain_map, lat, lon, z, height_var, params
     )
     new = bank._replace(correction=correction, P=P, log_weight=bank.log_weight + loglik)
     return jax.tree.map(lambda a, b: jnp.where(enabled, a, b), new, bank)

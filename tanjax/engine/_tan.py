@@ -1,0 +1,254 @@
+"""Terrain-aiding methods behind one interface: TERCOM, the point-mass filter and SITAN.
+
+A method is chosen by the type of its static parameters (`method`: `tan.TercomParams`,
+`tan.PmfParams` or `tan.SitanParams`, from `[tan] method`), which also select the compiled
+program. Each has three pure per-track functions, registered in `METHODS`:
+
+    init(method, est) -> state                   its state at t = 0 (TrackState.tan)
+    sample(method, state, s: Sample, params) -> (state, est)
+                                                 every filter epoch (s.on: a terrain sample)
+    fix(method, state, est, truth, enabled, params) -> (state, est, FixRecord)
+                                                 at the end of every block
+
+so adding a method is one more entry here, its config section and its module in tanjax/tan.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from tanjax import earth, tan
+from tanjax import filter as filt
+from tanjax.engine._schedule import TruthSample
+
+
+class Sample(NamedTuple):
+    """What a method sees at a filter epoch."""
+
+    start: filt.Estimate  # at the epoch's start
+    predicted: filt.Estimate  # after the strapdown and the covariance prediction
+    estimate: filt.Estimate  # after the other aids
+    ground: jax.Array  # the terrain height under the vehicle (m): baro, lag removed, minus sensor height
+    on: jax.Array  # bool: a terrain sample is taken at this epoch
+    dt: float  # the epoch (s)
+
+
+class FixRecord(NamedTuple):
+    """One terrain fix attempt of one track."""
+
+    accepted: jax.Array  # bool: used by the filter
+    error: jax.Array  # [2] fix minus truth, N/E (m); NaN where no fix was used
+    checks: jax.Array  # [7] acceptance checks (tan.TercomChecks order; each method says what it puts there)
+
+
+N_CHECKS = len(tan.TercomChecks._fields)
+
+
+def _where(on, new, old):
+    return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)
+
+
+def _fix_error(truth: TruthSample, lat, lon):
+    return earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, lat, lon, truth.h)[:2]
+
+
+# --- TERCOM ------------------------------------------------------------------------------
+
+
+def _tercom_init(method, est):
+    return tan.profile_init(method)
+
+
+def _tercom_sample(method, profile, s: Sample, params):
+    """Keep the stored profile consistent with the corrected INS (the epoch's aids moved it
+    from the predicted one), then push the terrain sample under the vehicle."""
+    est = s.estimate
+    profile = tan.profile_shift(profile, est.nav.lat - s.predicted.nav.lat, est.nav.lon - s.predicted.nav.lon)
+    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, s.ground)
+    return _where(s.on, pushed, profile), est
+
+
+def _tercom_fix(method, profile, est, truth, enabled, params):
+    """The TERCOM fix of the profile, N/E or (height_fix) N/E/D."""
+    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2])
+    nav_prior = est.nav
+    if method.height_fix:  # N/E/D fix: the vertical channel from the map
+        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m)
+        est, info = filt.update_position_fix(est, fix3, params.filter, enabled & fix.accepted & fix.height_accepted)
+    else:
+        est, info = filt.update_position_fix(est, fix, params.filter, enabled & fix.accepted)
+    profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
+    used = info.accepted & enabled & fix.accepted
+    error = jnp.where(used, _fix_error(truth, fix.lat, fix.lon), jnp.nan)
+    return profile, est, FixRecord(accepted=used, error=error, checks=jnp.stack(fix.checks) & enabled)
+
+
+# --- the point-mass filter ---------------------------------------------------------------
+
+
+class PmfTrack(NamedTuple):
+    """One track's point-mass filter: the grid, and what has accumulated since its last
+    sample: the INS's strapdown displacement (rad), the growth of the filter's position
+    covariance by its predictions (m^2), the time (s); active once the grid was set up."""
+
+    grid: tan.PmfState
+    dlat: jax.Array
+    dlon: jax.Array
+    q: jax.Array  # [2, 2]
+    dt: jax.Array
+    active: jax.Array
+
+
+def _pmf_init(method, est, grid=None) -> PmfTrack:
+    """A point-mass filter set up from the filter's estimate (its position covariance), the
+    baro bias posterior of `grid` kept when given; nothing accumulated."""
+    bias = {} if grid is None else dict(zip(("bias_mean", "bias_var"), tan.pmf_moments(grid)[3:]))
+    start = tan.pmf_init(est.nav.lat, est.nav.lon, est.P[:2, :2], method, **bias)
+    zero = jnp.zeros(())
+    return PmfTrack(start, zero, zero, jnp.zeros((2, 2)), zero, jnp.zeros((), bool))
+
+
+def _pmf_sample(method, pmf: PmfTrack, s: Sample, params):
+    """Accumulate the epoch's strapdown displacement (start -> predicted INS, the aids'
+    corrections excluded: the grid holds absolute positions) and the growth of the filter's
+    position covariance by its prediction; at a sample epoch, predict the grid with them,
+    update it with the terrain sample and regrid (the first sample sets it up from the
+    filter instead of predicting). The sample test is shared by all tracks: a real branch."""
+    pmf = pmf._replace(
+        dlat=pmf.dlat + s.predicted.nav.lat - s.start.nav.lat,
+        dlon=pmf.dlon + s.predicted.nav.lon - s.start.nav.lon,
+        q=pmf.q + s.predicted.P[:2, :2] - s.start.P[:2, :2],
+        dt=pmf.dt + s.dt,
+    )
+
+    def _sample(pmf):
+        moved = tan.pmf_predict(pmf.grid, pmf.dlat, pmf.dlon, pmf.q, pmf.dt, method)
+        grid = _where(pmf.active, moved, _pmf_init(method, s.estimate).grid)
+        grid = tan.pmf_update(grid, params.terrain, s.ground, method)
+        grid = tan.pmf_regrid(grid, method)
+        zero = jnp.zeros(())
+        return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool))
+
+    return jax.lax.cond(s.on, _sample, lambda pmf: pmf, pmf), s.estimate
+
+
+def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params):
+    """The point-mass filter's information gain as a N/E fix; once the filter takes it, the
+    grid restarts from the filter's posterior (so no information is handed twice), keeping
+    the baro bias. The checks in TERCOM's slots: full = set up, unique = unimodal,
+    conditioned = positive definite gain, in_gate = taken by the filter's gate; the rest True."""
+    fix = tan.pmf_fix(pmf.grid, est.nav.lat, est.nav.lon, method)
+    offered = enabled & pmf.active & fix.accepted
+    est, info = filt.update_position_fix(est, fix, params.filter, offered)
+    used = info.accepted & offered
+    restart = _pmf_init(method, est, pmf.grid)._replace(active=jnp.ones((), bool))
+    yes = jnp.ones((), bool)
+    checks = jnp.stack([pmf.active, yes, yes, fix.unimodal, yes, fix.gain_pd, used]) & enabled
+    error = jnp.where(used, _fix_error(truth, fix.lat, fix.lon), jnp.nan)
+    return _where(used, restart, pmf), est, FixRecord(used, error, checks)
+
+
+# --- SITAN -------------------------------------------------------------------------------
+
+
+class SitanTrack(NamedTuple):
+    """One track's SITAN: the acquisition bank, the lock monitor, whether it tracks (after a
+    collapse) or acquires, and, since the last sample, the growth of the filter's position
+    covariance by its predictions (m^2, the bank's process noise)."""
+
+    bank: tan.sitan.Bank
+    lock: tan.sitan.LockMonitor
+    tracking: jax.Array  # bool
+    q: jax.Array  # [2, 2]
+
+
+def _sitan_init(method, est) -> SitanTrack:
+    return SitanTrack(
+        bank=tan.sitan.bank_init(est.P[:2, :2], method),
+        lock=tan.sitan.lock_init(method),
+        tracking=jnp.zeros((), bool),
+        q=jnp.zeros((2, 2)),
+    )
+
+
+def _ne_moved(after, before):
+    """The N/E displacement (m) of the INS from `before` to `after`."""
+    a, b = after.nav, before.nav
+    return earth.geodetic_to_ned_offset(b.lat, b.lon, b.h, a.lat, a.lon, b.h)[:2]
+
+
+def _sitan_sample(method, st: SitanTrack, s: Sample, params):
+    """Every epoch: the bank's hypotheses are absolute positions, so the aids' correction of
+    the INS is taken out of their corrections, and the prediction's covariance growth is
+    accumulated. At a sample epoch, acquiring: every bank member's update; tracking: the
+    filter's own update with the terrain sample (zero clearance: the INS height minus the
+    sensor height is the ground's) about the stochastic plane, where it is informative, and
+    its NIS for the lock monitor."""
+    est = s.estimate
+    z = est.nav.h - params.sensor_height_m  # zero clearance: the INS's ground height
+    bank = st.bank._replace(correction=st.bank.correction - _ne_moved(est, s.predicted))
+    st = st._replace(bank=bank, q=st.q + s.predicted.P[:2, :2] - s.start.P[:2, :2])
+
+    def _acquire(st):
+        bank = tan.sitan.bank_predict(st.bank, st.q)
+        bank = tan.sitan.bank_update(bank, params.terrain, est.nav.lat, est.nav.lon, z, est.P[2, 2], method)
+        return st._replace(bank=bank, q=jnp.zeros((2, 2))), est
+
+    def _track(st):
+        plane = tan.sitan.plane_fit(params.terrain, est.nav.lat, est.nav.lon, est.P[:2, :2], method)
+        lin = tan.sitan.tracking_measurement(plane, z, est.P.shape[0], method)
+        apply = tan.sitan.informative(plane, est.P[:2, :2], method)
+        tracked, info = filt.error_update(est, lin, apply, params.filter)
+        nis = info.innovation[0] ** 2 / info.S[0, 0]
+        lock = tan.sitan.lock_update(st.lock, nis, apply)
+        return st._replace(lock=lock, q=jnp.zeros((2, 2))), tracked
+
+    def _sample(st):
+        return jax.lax.cond(st.tracking, _track, _acquire, st)
+
+    return jax.lax.cond(s.on, _sample, lambda st: (st, est), st)
+
+
+def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params):
+    """At a block end: acquiring, the bank's collapse test, and on a collapse its information
+    gain as a N/E fix, after which SITAN tracks; tracking, a lost lock (the windowed NIS)
+    re-opens the search (reopen_sigma_m added to the filter's position sigma) and re-seeds
+    the bank from it. The checks in TERCOM's slots: full =
+    acquiring, unique = collapsed, conditioned = positive definite gain, in_gate = taken by
+    the filter's gate; on_map = the lock held; the rest True."""
+    bank_fix = tan.sitan.bank_fix(st.bank, method)
+    d_ned = jnp.concatenate([bank_fix.correction, jnp.zeros(1)])
+    lat, lon, _ = earth.ned_offset_to_geodetic(est.nav.lat, est.nav.lon, est.nav.h, d_ned)
+    acquiring = ~st.tracking
+    offered = enabled & acquiring & bank_fix.collapsed
+    est, info = filt.update_position_fix(est, filt.PositionFix(lat, lon, bank_fix.R), params.filter, offered)
+    used = info.accepted & offered
+    lost = enabled & st.tracking & tan.sitan.lock_lost(st.lock, method)
+    reopened = est._replace(P=est.P.at[:2, :2].add(method.reopen_sigma_m**2 * jnp.eye(2)))
+    est = _where(lost, reopened, est)
+    restart = _sitan_init(method, est)
+    st = _where(used, restart._replace(tracking=jnp.ones((), bool)), st)
+    st = _where(lost, restart, st)
+    yes = jnp.ones((), bool)
+    checks = jnp.stack([acquiring, ~lost, yes, bank_fix.collapsed, yes, bank_fix.collapsed, used]) & enabled
+    error = jnp.where(used, _fix_error(truth, lat, lon), jnp.nan)
+    return st, est, FixRecord(used, error, checks)
+
+
+class Method(NamedTuple):
+    init: object
+    sample: object
+    fix: object
+
+
+METHODS = {
+    tan.TercomParams: Method(_tercom_init, _tercom_sample, _tercom_fix),
+    tan.PmfParams: Method(_pmf_init, _pmf_sample, _pmf_fix),
+    tan.SitanParams: Method(_sitan_init, _sitan_sample, _sitan_fix),
+}
+
+
+def method_of(method) -> Method:
+    """The functions of the method whose static parameters are `method`."""
+    return METHODS[type(method)]
