@@ -77,7 +77,8 @@ def main():
             timed(full, states, dl, h, params, repeats=a.repeats),
         ]
         print(
-            f"{n:>5} {row[0] * per:15.2f} {row[1] * per:12.2f} {row[2] * per:8.2f} {row[3] * per:8.2f} {row[4] * per:8.2f}"
+            f"{n:>5} {row[0] * per:15.2f} {row[1] * per:12.2f} "
+            f"{row[2] * per:8.2f} {row[3] * per:8.2f} {row[4] * per:8.2f}"
         )
 
 

@@ -34,7 +34,8 @@ def main():
         o = res.output
         z2 = (o.pos_err[:, :, :2] / o.pos_sigma[:, :, :2]) ** 2
         print(
-            f"{method:6s} {a.tracks} tracks ({time.perf_counter() - t0:.0f} s): mean (e/sigma)^2 N {z2[..., 0].mean():.2f}"
+            f"{method:6s} {a.tracks} tracks ({time.perf_counter() - t0:.0f} s): "
+            f"mean (e/sigma)^2 N {z2[..., 0].mean():.2f}"
             f" E {z2[..., 1].mean():.2f}; converged {res.summary.n_converged}/{a.tracks}; mean |e| N/E"
             f" {res.summary.mean_abs_error_ned_m[0]:.1f} / {res.summary.mean_abs_error_ned_m[1]:.1f} m;"
             f" fixes used {np.mean(o.fix_accepted):.2f}",
