@@ -372,7 +372,7 @@ def test_baro_bias_gives_no_position_bias():
 @pytest.mark.parametrize(
     "extra, fragment",
     [
-        (["--set", "tan.method=sitan"], "tan.method = 'sitan': expected one of 'tercom', 'pmf'"),
+        (["--set", "tan.method=kalman"], "tan.method = 'kalman': expected one of 'tercom', 'pmf', 'sitan'"),
         (["--set", "pmf.grid_points=4"], "pmf.grid_points = 4: must be >= 8"),
     ],
 )
