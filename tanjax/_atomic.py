@@ -6,6 +6,22 @@ import tempfile
 from pathlib import Path
 
 
+def part_path(path):
+    """The fixed hidden name a resumable result is written under: `.NAME.part` beside it."""
+    path = Path(path)
+    return path.parent / f".{path.name}.part"
+
+
+def commit(tmp, path):
+    """Sync the finished file `tmp` to disk and rename it onto `path`."""
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """`with atomic_path(path) as tmp:` write to `tmp`, a hidden temporary file beside
@@ -17,12 +33,7 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield Path(tmp)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
+        commit(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

@@ -1,19 +1,24 @@
 """`tanjax` command line: run, report, scenario, terrain, sweep.
 
 Bad input (a missing file, bad TOML, an unknown key, a value out of range, a waypoint off
-the map) is one line on stderr naming the file, key and value, exit status 2, and nothing
-written.
+the map, a damaged map or results file) is one line on stderr naming the file, key and
+value, exit status 2, and nothing written: every such error is a `tanjax._errors.InputError`,
+raised before any work that writes, and `main` is the one place that reports it. Any other
+exception is a bug and keeps its traceback.
 """
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
+
+from tanjax._errors import InputError
 
 EXIT_BAD_INPUT = 2
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Bad command-line input that is not a config problem."""
 
 
@@ -29,8 +34,11 @@ def _out_path(path, flag="--out"):
     parent = p.parent if str(p.parent) else Path(".")
     if p.exists() and p.is_dir():
         raise UsageError(f"{flag} {path}: is a directory")
-    if parent.exists() and not parent.is_dir():
-        raise UsageError(f"{flag} {path}: {parent} is not a directory")
+    existing = next(a for a in (parent, *parent.parents, Path(".")) if a.exists())
+    if not existing.is_dir():
+        raise UsageError(f"{flag} {path}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: {existing} is not writable")
     return p
 
 
@@ -42,6 +50,10 @@ def _distributed(args):
         return True
     if not all(given):
         raise UsageError("run: --coordinator, --num-processes and --process-id go together")
+    if args.num_processes < 1:
+        raise UsageError(f"run: --num-processes {args.num_processes}: must be >= 1")
+    if args.resume and args.num_processes > 1:
+        raise UsageError("run: --resume runs in one process (a multi-process run restarts from the start)")
     if not 0 <= args.process_id < args.num_processes:
         raise UsageError(f"run: --process-id {args.process_id}: must be in 0 .. {args.num_processes - 1}")
     import jax
@@ -51,19 +63,33 @@ def _distributed(args):
     return args.process_id == 0
 
 
+def _flag(value, section, key, flag):
+    """A flag that stands for a config key, validated as that key (None: not given)."""
+    from tanjax.config import check_value
+
+    return None if value is None else check_value(section, key, value, f"{flag} ({section}.{key})")
+
+
 def cmd_run(args):
     import tanjax
-    from tanjax import io, report
+    from tanjax import engine, io, report
 
-    writes = _distributed(args)
+    n = _flag(args.tracks, "monte_carlo", "n_tracks", "--tracks")
+    seed = _flag(args.seed, "monte_carlo", "seed", "--seed")
     config = _load(args)
-    n = args.tracks if args.tracks is not None else config.monte_carlo.n_tracks
-    seed = args.seed if args.seed is not None else config.monte_carlo.seed
+    n = config.monte_carlo.n_tracks if n is None else n
+    seed = config.monte_carlo.seed if seed is None else seed
     out = _out_path(args.out or config.output.path)
     if not Path(out).is_absolute() and args.out is None:
         out = Path.cwd() / out
+    writes = _distributed(args)
     truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
-    with io.ResultsWriter(out, config, n, seed) if writes else contextlib.nullcontext() as writer:
+    engine.make_schedule(config, truth, terrain_map)  # its checks, before anything is written
+    writer = io.ResultsWriter(out, config, n, seed, terrain_map, truth, resume=args.resume) if writes else None
+    with writer or contextlib.nullcontext():
+        resumed = writer.tracks_done if writes else 0
+        if resumed:
+            print(f"resuming {writer.part}: tracks 0 .. {resumed - 1} of {n} are done", file=sys.stderr)
         results = tanjax.run(
             config,
             truth=truth,
@@ -146,6 +172,9 @@ def parser():
     p.add_argument("--out", help="results file (overrides output.path)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--resume", action="store_true", help="continue a killed run from its part file (.OUT.part) if there is one"
+    )
     g = p.add_argument_group("multi-process (every process runs the same command; process 0 writes)")
     g.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0's coordinator")
     g.add_argument("--num-processes", type=int, metavar="N")
@@ -181,21 +210,15 @@ def parser():
 
 
 def main(argv=None):
+    """Run a command; the one place where bad input becomes `tanjax: error: ...`, exit 2."""
     args = parser().parse_args(argv)
-    from tanjax.config import ConfigError
-    from tanjax.io import FileFormatError
-    from tanjax.scenario import ScenarioError
-    from tanjax.terrain import TerrainError
-
-    bad_input = (ConfigError, UsageError, FileNotFoundError, FileFormatError, ScenarioError, TerrainError)
     try:
         return args.func(args)
-    except bad_input as e:
-        msg = str(e) if not isinstance(e, FileNotFoundError) else f"{e.filename}: no such file"
-        print(f"tanjax: error: {msg}", file=sys.stderr)
+    except InputError as e:
+        print(f"tanjax: error: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("tanjax: interrupted; nothing written", file=sys.stderr)
+        print("tanjax: interrupted (a run continues with --resume from its last completed chunk)", file=sys.stderr)
         return 130
 
 

@@ -3,39 +3,57 @@
 Each section is a frozen dataclass that lives next to its model (`TerrainConfig` in
 `tanjax.terrain`, `ImuConfig` in `tanjax.sensors`, ...). Validation is generic: a TOML key
 must be a field of its section; its type must match the field's annotation (an int is
-accepted for a float, a list for a tuple); field metadata may give `min`, `max` and
-`choices`. Every problem is one `ConfigError` line naming the file, the key and the value.
+accepted for a float, a list for a tuple); a number must be finite; field metadata gives
+`min` (inclusive) or `above` (exclusive), `max` and `choices`, and every numeric field has
+a lower and an upper bound (`numeric_fields`, checked by the tests). Then the cross-key
+constraints (`check`): the run holds an output epoch, the statistics window holds one,
+and the filter's parameters can be built from the sensor models (`filter_params`, which
+needs positive measurement sigmas and time constants). Every problem is one `ConfigError`
+line naming the file, the key and the value.
 """
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
 from pathlib import Path
 
-from tanjax.filter import FilterConfig
+from tanjax._errors import InputError
+from tanjax.filter import FilterConfig, filter_params
 from tanjax.scenario import ScenarioConfig
 from tanjax.sensors import BaroConfig, GpsConfig, ImuConfig, OdometerConfig
 from tanjax.tan import TercomConfig
 from tanjax.terrain import TerrainConfig
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A bad config: the message is one line naming the file, the key and the value."""
 
 
 Window = tuple[float, float]
+FOREVER_S = 1e9  # the end of an open aiding window ("[[0, 1e9]]": the whole run)
+MAX_SEED = 2**32 - 1
 
 
 @dataclasses.dataclass(frozen=True)
 class AidingConfig:
     """When each aid runs: lists of [start_s, end_s] windows (closed); empty = never."""
 
-    odometer: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0})
-    baro: tuple[Window, ...] = dataclasses.field(default=((0.0, 1e9),), metadata={"min": 0.0})
-    gps: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0})
-    tercom: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0})
-    nonholonomic: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0})
+    odometer: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0, "max": FOREVER_S})
+    baro: tuple[Window, ...] = dataclasses.field(default=((0.0, FOREVER_S),), metadata={"min": 0.0, "max": FOREVER_S})
+    gps: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0, "max": FOREVER_S})
+    tercom: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0, "max": FOREVER_S})
+    nonholonomic: tuple[Window, ...] = dataclasses.field(default=(), metadata={"min": 0.0, "max": FOREVER_S})
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            for t0, t1 in getattr(self, f.name):
+                if t0 > t1:
+                    raise ValueError(
+                        f"aiding.{f.name} = {_dump_value(getattr(self, f.name))}: "
+                        f"a window [{t0:g}, {t1:g}] ends before it starts"
+                    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +61,7 @@ class MonteCarloConfig:
     """Track count, root seed and tracks per device per compiled chunk."""
 
     n_tracks: int = dataclasses.field(default=100, metadata={"min": 1, "max": 10_000_000})
-    seed: int = dataclasses.field(default=0, metadata={"min": 0})
+    seed: int = dataclasses.field(default=0, metadata={"min": 0, "max": MAX_SEED})
     chunk_size: int = dataclasses.field(default=1000, metadata={"min": 1, "max": 1_000_000})
 
 
@@ -58,9 +76,14 @@ class OutputConfig:
 
     rate_hz: float = dataclasses.field(default=1.0, metadata={"min": 1e-3, "max": 100.0})
     path: str = "results/run.h5"
-    stats_window_s: tuple[float, ...] = dataclasses.field(default=(), metadata={"min": 0.0})
-    divergence_m: float = dataclasses.field(default=300.0, metadata={"min": 0.0})
-    convergence_window_s: float = dataclasses.field(default=0.0, metadata={"min": 0.0})
+    stats_window_s: tuple[float, ...] = dataclasses.field(default=(), metadata={"min": 0.0, "max": FOREVER_S})
+    divergence_m: float = dataclasses.field(default=300.0, metadata={"min": 0.0, "max": 1e7})
+    convergence_window_s: float = dataclasses.field(default=0.0, metadata={"min": 0.0, "max": FOREVER_S})
+
+    def __post_init__(self):
+        w = self.stats_window_s
+        if w and (len(w) != 2 or w[0] > w[1]):
+            raise ValueError(f"output.stats_window_s = {_dump_value(w)}: expected [] or [start_s, end_s], start <= end")
 
 
 SECTIONS = {
@@ -129,6 +152,8 @@ def _coerce(value, tp, where):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} = {value!r}: expected a number")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} = {value!r}: must be a finite number")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -159,8 +184,38 @@ def _check_range(value, meta, where):
     if isinstance(value, (int, float)):
         if "min" in meta and value < meta["min"]:
             raise ConfigError(f"{where} = {value!r}: must be >= {meta['min']}")
+        if "above" in meta and not value > meta["above"]:
+            raise ConfigError(f"{where} = {value!r}: must be > {meta['above']}")
         if "max" in meta and value > meta["max"]:
             raise ConfigError(f"{where} = {value!r}: must be <= {meta['max']}")
+
+
+def numeric_fields():
+    """(section, field, element type) of every numeric key of every section, lists of
+    numbers included: the schema the bounds and the generated tests cover."""
+    out = []
+    for section, cls in SECTIONS.items():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            leaf = _leaf(hints[f.name])
+            if leaf in (int, float):
+                out.append((section, f, leaf))
+    return out
+
+
+def _leaf(tp):
+    """The scalar type inside an annotation (float | None, tuple[float, ...], tuple[Window, ...])."""
+    args = [a for a in typing.get_args(tp) if a is not type(None) and a is not Ellipsis]
+    return _leaf(args[0]) if args else tp
+
+
+def check_value(section, key, value, where):
+    """Validate one value of `section.key` as a config key would be (a command-line flag
+    that stands for a key uses this); returns it coerced."""
+    cls = SECTIONS[section]
+    v = _coerce(value, typing.get_type_hints(cls)[key], where)
+    _check_range(v, cls.__dataclass_fields__[key].metadata, where)
+    return v
 
 
 def build_section(cls, table, where):
@@ -226,12 +281,76 @@ def dumps(data):
 
 
 def from_dict(data, source="<config>", base_dir="."):
-    """Validate a parsed TOML dict into a Config."""
+    """Validate a parsed TOML dict into a Config (key by key, then `check`)."""
     for section in data:
         if section not in SECTIONS:
             raise ConfigError(f"{source}: [{section}]: unknown section (known: {', '.join(SECTIONS)})")
     sections = {name: build_section(cls, data.get(name, {}), f"{source}: {name}") for name, cls in SECTIONS.items()}
-    return Config(**sections, source=str(source), base_dir=str(base_dir), text=dumps(data))
+    config = Config(**sections, source=str(source), base_dir=str(base_dir), text=dumps(data))
+    check(config)
+    return config
+
+
+def _epochs_in(window, dt, n):
+    """Whether the closed window holds one of the times dt, 2 dt, .., n dt."""
+    eps = 1e-9
+    first = max(1, math.ceil(window[0] / dt - eps))
+    last = min(n, math.floor(window[1] / dt + eps))
+    return first <= last
+
+
+def check(c: Config):
+    """The cross-key constraints that need no map (the schedule checks the rest: rates that
+    divide, a run of at least one TERCOM fix interval when TERCOM aids):
+
+    - the run is at least one output epoch long;
+    - the statistics window (output.stats_window_s, else the TERCOM aiding span) holds an
+      output epoch of the run;
+    - the filter's parameters build from the sensor models (`filter_params`: positive
+      measurement sigmas, positive bias and clock time constants where used).
+    """
+    src, d, rate = c.source, c.scenario.duration_s, c.output.rate_hz
+    dt_out = 1.0 / rate
+    n_out = math.floor(d / dt_out + 1e-9)
+    if n_out < 1:
+        raise ConfigError(
+            f"{src}: scenario.duration_s = {d:g}: shorter than one output epoch "
+            f"({dt_out:g} s at output.rate_hz = {rate:g})"
+        )
+    if c.output.stats_window_s:
+        key, value, window = "output.stats_window_s", c.output.stats_window_s, c.output.stats_window_s
+        what = "the statistics window"
+    elif c.aiding.tercom:
+        key, value = "aiding.tercom", c.aiding.tercom
+        window = (min(w[0] for w in value), max(w[1] for w in value))
+        what = "the statistics window (the TERCOM span; output.stats_window_s unset)"
+    if (c.output.stats_window_s or c.aiding.tercom) and not _epochs_in(window, dt_out, n_out):
+        raise ConfigError(
+            f"{src}: {key} = {_dump_value(value)}: {what} holds no output epoch of the {d:g} s run "
+            f"(one every {dt_out:g} s)"
+        )
+    try:
+        filter_params(c.filter, c.imu.params(), c.baro.params(), c.odometer.params(), c.gps.params())
+    except ValueError as e:
+        raise ConfigError(f"{src}: {e}") from None
+
+
+def _keyed_lines(text):
+    """Config TOML text as "section.key = value" lines."""
+    section, lines = "", []
+    for line in text.splitlines():
+        if line.startswith("["):
+            section = line.strip("[]")
+        elif line.strip():
+            lines.append(f"{section}.{line}")
+    return lines
+
+
+def difference(stored, new, label="this run"):
+    """What differs between two configs' TOML texts, as "stored: ...; <label>: ..."."""
+    a, b = _keyed_lines(stored), _keyed_lines(new)
+    only = lambda x, y: "; ".join(line for line in x if line not in y) or "-"
+    return f"stored: {only(a, b)}; {label}: {only(b, a)}"
 
 
 def load_config(path, overrides=()):
@@ -241,6 +360,8 @@ def load_config(path, overrides=()):
         raw = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text (UTF-8) file (byte {e.start})") from None
     try:
         data = tomllib.loads(raw)
     except tomllib.TOMLDecodeError as e:

@@ -135,6 +135,11 @@ def make_schedule(config: Config, truth, terrain_map) -> Schedule:
         )
     n_outputs = truth.f_b.shape[0] // (imu_per_epoch * epochs_per_output)
     outputs_per_block = block_epochs // epochs_per_output
+    if config.aiding.tercom and n_outputs < outputs_per_block:
+        raise ConfigError(
+            f"{src}: scenario.duration_s = {config.scenario.duration_s:g}: shorter than one TERCOM fix interval "
+            f"({block_epochs * dt_epoch:g} s: tercom.fix_interval_samples = {config.tercom.fix_interval_samples})"
+        )
     return Schedule(
         dt_imu=dt_imu,
         imu_per_epoch=imu_per_epoch,
@@ -473,9 +478,9 @@ def track_keys(seed, start, count):
     return jax.vmap(jax.random.fold_in, (None, 0))(root, jnp.arange(start, start + count))
 
 
-def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=None, progress=None):
-    """Run tracks 0 .. n_tracks-1 chunk by chunk; yield (start, count, TrackOutput) with host
-    arrays [(p,) count, ...] as each chunk finishes.
+def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=None, progress=None, first_track=0):
+    """Run tracks first_track .. n_tracks-1 chunk by chunk; yield (start, count, TrackOutput)
+    with host arrays [(p,) count, ...] as each chunk finishes.
 
     A chunk is split evenly over `devices` (default `jax.devices()`: every device of every
     process once `jax.distributed.initialize()` has run), in the order of a one-axis device
@@ -517,7 +522,7 @@ def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=
 
     slots = [(d, i * per_device) for i, d in enumerate(devices) if d in inputs]  # (device, first track)
     with concurrent.futures.ThreadPoolExecutor(len(local)) as pool:
-        for start in range(0, n_tracks, chunk):
+        for start in range(first_track, n_tracks, chunk):
             count = min(chunk, n_tracks - start)
             keys = np.asarray(track_keys(seed, start, chunk))  # a full chunk: one compiled shape
             futures = [
@@ -568,6 +573,8 @@ def run(
     `writer` (see `tanjax.io.ResultsWriter`) receives each chunk as it finishes, so a run
     to a file never holds all tracks' time series; `keep_output=False` drops them here.
     The progress bar counts tracks, advancing as each block of simulated time finishes.
+    A writer resuming a part file (`writer.tracks_done` > 0) gives back its completed
+    tracks' errors, and the run continues after them.
     """
     n_tracks = config.monte_carlo.n_tracks if n_tracks is None else n_tracks
     seed = config.monte_carlo.seed if seed is None else seed
@@ -576,14 +583,23 @@ def run(
     progs, shared, params = compile_tracks(config, truth, terrain_map)
     schedule = progs.schedule
     time_s, window = output_times(schedule), stats_window(config, schedule)
-    parts, stats = [], []
+    reduce = partial(
+        metrics.track_stats,
+        time_s=time_s,
+        window_s=window,
+        divergence_m=config.output.divergence_m,
+        convergence_window_s=config.output.convergence_window_s,
+    )
+    first = 0 if writer is None else writer.tracks_done
+    if first and keep_output:
+        raise ValueError("a resumed run cannot keep the output of the tracks it does not run")
+    parts, stats = [], [reduce(pos_err) for pos_err in writer.stored_pos_err()] if first else []
     with _progress(n_tracks, progress) as bar:
+        bar.update(first)
         for start, count, out in chunks(
-            progs, shared, params, n_tracks, seed, config.monte_carlo.chunk_size, devices, bar.update
+            progs, shared, params, n_tracks, seed, config.monte_carlo.chunk_size, devices, bar.update, first
         ):
-            st = metrics.track_stats(
-                out.pos_err, time_s, window, config.output.divergence_m, config.output.convergence_window_s
-            )
+            st = reduce(out.pos_err)
             stats.append(st)
             if writer is not None:
                 writer.write_chunk(start, out, st)

@@ -3,10 +3,17 @@
 
 Every file is written under a hidden temporary name in its target directory and renamed
 onto its final name only once complete, so a crash or Ctrl-C never leaves a file that
-looks finished. The layout is in DESIGN.md ("File formats").
+looks finished. A results file is written to `.NAME.part` beside it, flushed after each
+chunk of tracks, so a killed run can resume from its last completed chunk (`resume=True`).
+Reading a file that is not what it should be (missing, corrupt, truncated, another
+format, missing datasets) raises FileFormatError naming it. The layout is in DESIGN.md
+("File formats").
 """
 
 import contextlib
+import hashlib
+import os
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -14,8 +21,9 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 
-from tanjax import metrics, tan
-from tanjax._atomic import atomic_path
+from tanjax import metrics, provenance, tan
+from tanjax._atomic import atomic_path, commit, part_path
+from tanjax._errors import InputError
 from tanjax.scenario import Truth
 
 TRUTH_FORMAT = "tanjax.truth"
@@ -34,7 +42,7 @@ _TRUTH_DATASETS = {
 }
 
 
-class FileFormatError(ValueError):
+class FileFormatError(InputError):
     """A file that is not the expected tanjax format; the message names the file and dataset."""
 
 
@@ -47,6 +55,16 @@ def atomic_h5(path):
         yield f
 
 
+def truth_sha256(truth: Truth):
+    """SHA-256 of a truth: its datasets as the truth file stores them (float64, in the
+    file's dataset order), then dt; equal to attrs['truth_sha256'] of its truth file."""
+    h = hashlib.sha256()
+    for fld, _, _ in _TRUTH_DATASETS.values():
+        h.update(np.ascontiguousarray(np.asarray(getattr(truth, fld), dtype=np.float64)).tobytes())
+    h.update(np.float64(truth.dt).tobytes())
+    return h.hexdigest()
+
+
 def write_truth(path, truth: Truth, config_text=""):
     """Write a truth trajectory and its errorless IMU (float64, exact round trip)."""
     with atomic_h5(path) as f:
@@ -54,17 +72,24 @@ def write_truth(path, truth: Truth, config_text=""):
         f.attrs["version"] = TRUTH_VERSION
         f.attrs["config"] = config_text
         f.attrs["dt_s"] = float(truth.dt)
+        f.attrs["truth_sha256"] = truth_sha256(truth)
         for name, (fld, _, _) in _TRUTH_DATASETS.items():
             f.create_dataset(name, data=np.asarray(getattr(truth, fld), dtype=np.float64))
+
+
+def _one_line(e):
+    return " ".join(str(e).split())
 
 
 def _open(path, fmt):
     """Open a tanjax HDF5 file for reading and check its format attribute."""
     path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
     try:
         f = h5py.File(path, "r")
     except OSError as e:
-        raise FileFormatError(f"{path}: cannot open as HDF5 ({e})") from None
+        raise FileFormatError(f"{path}: cannot open as HDF5 ({_one_line(e)})") from None
     if f.attrs.get("format") != fmt:
         found = f.attrs.get("format")
         f.close()
@@ -72,9 +97,20 @@ def _open(path, fmt):
     return f
 
 
+@contextlib.contextmanager
+def _reading(path, fmt):
+    """`with _reading(path, fmt) as f:` a tanjax file open for reading; a damaged one
+    (truncated data, missing datasets or attributes) raises FileFormatError naming it."""
+    with _open(path, fmt) as f:
+        try:
+            yield f
+        except (OSError, KeyError) as e:  # h5py's errors for truncated data and absent names
+            raise FileFormatError(f"{path}: damaged or incomplete {fmt} file ({_one_line(e)})") from None
+
+
 def read_config_text(path, fmt=TRUTH_FORMAT):
     """The TOML text stored in attrs['config'] of a tanjax file of format `fmt`."""
-    with _open(path, fmt) as f:
+    with _reading(path, fmt) as f:
         return str(f.attrs.get("config", ""))
 
 
@@ -84,7 +120,7 @@ def read_truth(path) -> Truth:
     Checks the format and version, every dataset's presence, shape and finiteness, and
     that time_s is sampled every attrs['dt_s'] seconds.
     """
-    with _open(path, TRUTH_FORMAT) as f:
+    with _reading(path, TRUTH_FORMAT) as f:
         version = f.attrs.get("version")
         if version != TRUTH_VERSION:
             raise FileFormatError(f"{path}: attrs['version'] = {version!r}, expected {TRUTH_VERSION}")
@@ -129,46 +165,120 @@ _SERIES = {
 class ResultsWriter:
     """Streams a run into a results file chunk by chunk; the file appears only when complete.
 
-    Use as a context manager: the data go to a temporary file beside `path`, renamed onto
-    `path` by `finish`; an exception or Ctrl-C before that removes the temporary file.
+    Use as a context manager: the data go to `.NAME.part` beside `path`, flushed after each
+    chunk (`write_chunk`) with the count of completed tracks in attrs['tracks_done'], and
+    renamed onto `path` after `finish`. An exception or Ctrl-C removes the part file when
+    no chunk was completed and keeps it otherwise; so does a kill. With `resume=True` an
+    existing part file of the same run (config text, seed, track count, map and truth
+    hashes) is continued: `tracks_done` tracks are kept, `stored_pos_err` gives their
+    errors back chunk by chunk, and `engine.run` runs the rest; a part file of another run
+    is refused (ConfigError). Datasets are allocated in full when created, so a chunk's
+    write changes no HDF5 metadata and a kill mid-chunk leaves the completed ones intact.
+    The attributes carry the run's provenance (`tanjax.provenance`).
     """
 
-    def __init__(self, path, config, n_tracks, seed):
+    def __init__(self, path, config, n_tracks, seed, terrain_map=None, truth=None, resume=False):
         self.path = Path(path)
-        self.config, self.n_tracks, self.seed = config, n_tracks, seed
-        self._atomic = atomic_h5(self.path)
+        self.part = part_path(self.path)
+        self.config, self.n_tracks, self.seed, self.resume = config, n_tracks, seed, resume
+        self._provenance = provenance.describe(terrain_map, truth)
         self._file = None
+        self._finished = False
 
     def __enter__(self):
-        import tanjax
-
-        self._file = self._atomic.__enter__()
+        self._t0, self._compile0 = time.perf_counter(), provenance.compile_seconds()
+        self.part.parent.mkdir(parents=True, exist_ok=True)
+        if self.resume and self.part.exists():
+            self._file = self._reopen()
+            return self
+        self._file = h5py.File(self.part, "w")
         a = self._file.attrs
         a["format"], a["version"] = RESULTS_FORMAT, RESULTS_VERSION
         a["config"], a["seed"], a["n_tracks"] = self.config.text, self.seed, self.n_tracks
-        a["tanjax_version"] = tanjax.__version__
+        a.update(self._provenance)
+        a["tracks_done"], a["chunk_tracks"], a["resumed_at_track"] = 0, 0, 0
         return self
+
+    def _run_id(self):
+        """What must match for a part file to be continued."""
+        p = self._provenance
+        return {
+            "config": self.config.text,
+            "seed": self.seed,
+            "n_tracks": self.n_tracks,
+            "map_heights_sha256": p.get("map_heights_sha256", ""),
+            "truth_sha256": p.get("truth_sha256", ""),
+        }
+
+    def _reopen(self):
+        from tanjax.config import ConfigError, difference
+
+        try:
+            f = h5py.File(self.part, "r+")
+            a = f.attrs
+            stored = {k: a.get(k, "") for k in self._run_id()}
+            done = int(a["tracks_done"])
+        except (OSError, KeyError) as e:
+            raise FileFormatError(
+                f"{self.part}: cannot resume from this part file ({_one_line(e)}); remove it"
+            ) from None
+        new = self._run_id()
+        changed = [k for k in new if str(stored[k]) != str(new[k])]
+        if a.get("format") != RESULTS_FORMAT or changed:
+            f.close()
+            what = (
+                difference(str(stored["config"]), new["config"])
+                if "config" in changed
+                else "; ".join(f"{k}: stored {stored[k]}, this run {new[k]}" for k in changed)
+            )
+            raise ConfigError(
+                f"{self.part}: a partial run of a different config ({what}); "
+                "run without --resume to start afresh, or remove the file"
+            )
+        a.update(self._provenance)
+        a.modify("resumed_at_track", done)
+        return f
+
+    @property
+    def tracks_done(self):
+        """Tracks 0 .. tracks_done - 1 are in the file (nonzero only when resuming)."""
+        return int(self._file.attrs["tracks_done"])
+
+    def stored_pos_err(self):
+        """The position errors [count, K, 3] of the completed tracks, in the chunks they
+        were written in."""
+        done, size = self.tracks_done, int(self._file.attrs["chunk_tracks"])
+        for start in range(0, done, size):
+            yield self._file["error/pos_ned_m"][start : min(done, start + size)]
 
     def _create(self, out):
         n = self.n_tracks
+
+        def create(name, shape, dtype):
+            return self._file.create_dataset(name, shape, dtype=dtype, dcpl=_early_allocation())
+
         for name, field in _SERIES.items():
-            k = getattr(out, field).shape[1]
-            self._file.create_dataset(name, (n, k, 3), dtype="f8", chunks=(min(n, 64), k, 3))
+            create(name, (n, getattr(out, field).shape[1], 3), "f8")
         b = out.fix_accepted.shape[1]
-        self._file.create_dataset("fixes/accepted", (n, b), dtype=bool)
-        self._file.create_dataset("fixes/error_ne_m", (n, b, 2), dtype="f8")
-        checks = self._file.create_dataset("fixes/checks", (n, b, out.fix_checks.shape[-1]), dtype=bool)
+        create("fixes/accepted", (n, b), bool)
+        create("fixes/error_ne_m", (n, b, 2), "f8")
+        checks = create("fixes/checks", (n, b, out.fix_checks.shape[-1]), bool)
         checks.attrs["names"] = list(tan.TercomChecks._fields)
-        self._file.create_dataset("tracks/converged", (n,), dtype=bool)
-        self._file.create_dataset("tracks/final_horizontal_m", (n,), dtype="f8")
-        self._file.create_dataset("tracks/mean_abs_error_ned_m", (n, 3), dtype="f8")
-        self._file.create_dataset("tracks/rms_error_ned_m", (n, 3), dtype="f8")
+        create("tracks/converged", (n,), bool)
+        create("tracks/final_horizontal_m", (n,), "f8")
+        create("tracks/mean_abs_error_ned_m", (n, 3), "f8")
+        create("tracks/rms_error_ned_m", (n, 3), "f8")
 
     def write_chunk(self, start, out, stats):
-        """Write tracks start .. start + len(chunk) - 1."""
+        """Write tracks start .. start + len(chunk) - 1 (the next ones), then flush and
+        count them done."""
+        count = out.pos_err.shape[0]
+        if start != self.tracks_done:
+            raise ValueError(f"{self.part}: chunk at track {start}, expected {self.tracks_done}")
         if "error" not in self._file:
             self._create(out)
-        sl = slice(start, start + out.pos_err.shape[0])
+            self._file.attrs.modify("chunk_tracks", count)
+        sl = slice(start, start + count)
         f = self._file
         for name, field in _SERIES.items():
             f[name][sl] = getattr(out, field)
@@ -179,9 +289,13 @@ class ResultsWriter:
         f["tracks/final_horizontal_m"][sl] = stats.final_horizontal_m
         f["tracks/mean_abs_error_ned_m"][sl] = stats.mean_abs_ned_m
         f["tracks/rms_error_ned_m"][sl] = np.sqrt(stats.mean_sq_ned_m2)
+        f.flush()  # the data on disk before they are counted
+        f.attrs.modify("tracks_done", start + count)
+        f.flush()
 
     def finish(self, results):
-        """Write the time axes and the summary; the file is renamed into place on exit."""
+        """Write the time axes, the summary and the timings; the file is renamed into
+        place on exit."""
         f = self._file
         f["time_s"] = results.time_s
         f["fixes/time_s"] = results.fix_time_s
@@ -192,14 +306,29 @@ class ResultsWriter:
         s["rms_error_ned_m"] = summary.rms_error_ned_m
         s["cep50_m"], s["cep90_m"] = summary.cep50_m, summary.cep90_m
         s["window_s"] = summary.window_s
+        f.attrs["wall_s"] = time.perf_counter() - self._t0
+        f.attrs["compile_s"] = provenance.compile_seconds() - self._compile0
         self._finished = True
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None and not getattr(self, "_finished", False):
-            exc = RuntimeError(f"{self.path}: results writer closed before finish()")
-            self._atomic.__exit__(type(exc), exc, None)
-            raise exc
-        return self._atomic.__exit__(exc_type, exc, tb)
+        done = self.tracks_done
+        self._file.close()
+        if exc_type is None and self._finished:
+            commit(self.part, self.path)
+            return False
+        if exc_type is None or not done:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.part)
+        if exc_type is None:
+            raise RuntimeError(f"{self.path}: results writer closed before finish()")
+        return False
+
+
+def _early_allocation():
+    """Dataset creation properties: storage allocated (and filled) at creation."""
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+    return dcpl
 
 
 class ResultsFile(NamedTuple):
@@ -237,13 +366,19 @@ def _summary(f):
 
 def read_summary(path) -> "metrics.Summary":
     """The summary of a results file (no time series are read)."""
-    with _open(path, RESULTS_FORMAT) as f:
+    with _reading(path, RESULTS_FORMAT) as f:
         return _summary(f)
+
+
+def read_provenance(path) -> dict:
+    """The provenance attributes of a results file (`tanjax.provenance.KEYS` it has)."""
+    with _reading(path, RESULTS_FORMAT) as f:
+        return {k: f.attrs[k] for k in provenance.KEYS if k in f.attrs}
 
 
 def read_results(path, tracks=slice(None)) -> ResultsFile:
     """Read a results file (optionally a slice of its tracks)."""
-    with _open(path, RESULTS_FORMAT) as f:
+    with _reading(path, RESULTS_FORMAT) as f:
         series = {field: f[name][tracks] for name, field in _SERIES.items()}
         return ResultsFile(
             time_s=f["time_s"][()],

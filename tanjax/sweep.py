@@ -52,7 +52,7 @@ import numpy as np
 
 from tanjax import engine, io, metrics, terrain
 from tanjax._atomic import atomic_path
-from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, from_dict, load_config
+from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, difference, from_dict, load_config
 from tanjax.report import markdown
 from tanjax.scenario import build_truth
 
@@ -222,6 +222,7 @@ class _Prepared(NamedTuple):
     time_s: np.ndarray
     fix_time_s: np.ndarray
     window: tuple
+    truth: object  # for the results file's provenance
 
 
 class _Terrains:
@@ -268,6 +269,7 @@ def _prepare(point: Point, terrains: _Terrains) -> _Prepared:
         engine.output_times(schedule),
         engine.fix_times(schedule),
         engine.stats_window(c, schedule),
+        truth,
     )
 
 
@@ -313,7 +315,14 @@ def _run_batch(batch, size, paths, on_finished):
         writers = []
         for m in batch:
             own = stack.enter_context(contextlib.ExitStack())  # closed when the point is done
-            writers.append((own.enter_context(io.ResultsWriter(paths[m.point.id], m.point.config, n, seed)), own))
+            writers.append(
+                (
+                    own.enter_context(
+                        io.ResultsWriter(paths[m.point.id], m.point.config, n, seed, m.params.terrain, m.truth)
+                    ),
+                    own,
+                )
+            )
         for start, _, out in engine.chunks(progs, shared, params, n, seed, cfg.monte_carlo.chunk_size):
             for i, m in enumerate(batch):
                 o = jax.tree.map(lambda a: a[i], out)
@@ -333,23 +342,6 @@ def _run_batch(batch, size, paths, on_finished):
             on_finished(m.point)
 
 
-def _keyed_lines(text):
-    """Config TOML text as "section.key = value" lines."""
-    section, lines = "", []
-    for line in text.splitlines():
-        if line.startswith("["):
-            section = line.strip("[]")
-        elif line.strip():
-            lines.append(f"{section}.{line}")
-    return lines
-
-
-def _difference(stored, new):
-    a, b = _keyed_lines(stored), _keyed_lines(new)
-    only = lambda x, y: "; ".join(line for line in x if line not in y) or "-"
-    return f"stored: {only(a, b)}; this sweep: {only(b, a)}"
-
-
 def _is_finished(path, point: Point):
     """Whether the point's results file exists; a file of a different run is an error."""
     if not path.exists():
@@ -360,7 +352,7 @@ def _is_finished(path, point: Point):
     mc = point.config.monte_carlo
     if text != point.config.text or seed != mc.seed or n != mc.n_tracks:
         what = (
-            _difference(text, point.config.text)
+            difference(text, point.config.text, "this sweep")
             if text != point.config.text
             else (f"stored: seed {seed}, n_tracks {n}; this sweep: seed {mc.seed}, n_tracks {mc.n_tracks}")
         )

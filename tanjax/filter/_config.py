@@ -31,10 +31,12 @@ class FilterConfig:
     """
 
     rate_hz: float = field(default=1.0, metadata={"min": 0.1, "max": 10.0, "doc": "filter epochs per second"})
-    init_pos_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial north/east error 1-sigma"})
-    init_alt_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial down error 1-sigma"})
+    init_pos_sigma_m: float = field(
+        default=5.0, metadata={"min": 0.0, "max": 1e5, "doc": "initial north/east error 1-sigma"}
+    )
+    init_alt_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "max": 1e4, "doc": "initial down error 1-sigma"})
     init_vel_sigma_mps: float = field(
-        default=0.1, metadata={"min": 0.0, "doc": "initial velocity error 1-sigma per axis"}
+        default=0.1, metadata={"min": 0.0, "max": 1e3, "doc": "initial velocity error 1-sigma per axis"}
     )
     init_att_sigma_deg: float = field(
         default=0.05, metadata={"min": 0.0, "max": 10.0, "doc": "initial tilt error 1-sigma (north, east axes)"}
@@ -52,9 +54,12 @@ class FilterConfig:
         default=0.9999, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square innovation gate (1: no gate)"}
     )
     nonholonomic_sigma_mps: float = field(
-        default=0.1, metadata={"min": 1e-6, "doc": "zero lateral / vertical body velocity pseudo-measurement"}
+        default=0.1,
+        metadata={"min": 1e-6, "max": 100.0, "doc": "zero lateral / vertical body velocity pseudo-measurement"},
     )
-    odometer_sigma_mps: float = field(default=0.0, metadata={"min": 0.0, "doc": "odometer noise (0: the sensor's)"})
+    odometer_sigma_mps: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 100.0, "doc": "odometer noise (0: the sensor's)"}
+    )
     baro_vertical_only: bool = field(
         default=False,
         metadata={
@@ -66,14 +71,27 @@ class FilterConfig:
         },
     )
     baro_sigma_m: float = field(
-        default=0.0, metadata={"min": 0.0, "doc": "baro measurement sigma (0: all baro errors of the sensor model)"}
+        default=0.0,
+        metadata={"min": 0.0, "max": 1e3, "doc": "baro measurement sigma (0: all baro errors of the sensor model)"},
     )
-    pseudorange_sigma_m: float = field(default=0.0, metadata={"min": 0.0, "doc": "pseudorange sigma (0: the sensor's)"})
-    vrw_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the accelerometer white-noise PSD"})
-    arw_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the gyro white-noise PSD"})
-    accel_bias_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the accel bias driving PSD"})
-    gyro_bias_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the gyro bias driving PSD"})
-    clock_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the receiver clock PSDs"})
+    pseudorange_sigma_m: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 1e4, "doc": "pseudorange sigma (0: the sensor's)"}
+    )
+    vrw_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the accelerometer white-noise PSD"}
+    )
+    arw_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the gyro white-noise PSD"}
+    )
+    accel_bias_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the accel bias driving PSD"}
+    )
+    gyro_bias_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the gyro bias driving PSD"}
+    )
+    clock_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the receiver clock PSDs"}
+    )
 
     def __post_init__(self):
         models = FilterConfig.__dataclass_fields__["bias_model"].metadata["choices"]
@@ -107,12 +125,14 @@ def gate_thresholds(probability):
     return jnp.asarray(t if probability < 1.0 else np.full(m.shape, np.inf))
 
 
-def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw):
+def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw, sensor):
     """(initial sigma, tau, driving PSD) of one IMU bias state from the sensor model:
-    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau)."""
+    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau); `sensor`
+    ("accel" / "gyro") names the config keys in the error."""
     sigma = math.hypot(turn_on, gm_sigma)
     if (model == "gauss_markov" or gm_sigma > 0) and not gm_tau > 0:
-        raise ValueError(f"IMU Gauss-Markov time constant {gm_tau!r} s: the filter needs tau > 0")
+        why = "filter.bias_model = 'gauss_markov'" if model == "gauss_markov" else f"a {sensor} Gauss-Markov sigma > 0"
+        raise ValueError(f"imu.{sensor}_gm_tau_s = {gm_tau:g}: with {why} the filter needs a time constant > 0")
     if model == "gauss_markov":
         return sigma, gm_tau, 2.0 * sigma**2 / gm_tau + rrw**2
     return sigma, math.inf, (2.0 * gm_sigma**2 / gm_tau if gm_sigma > 0 else 0.0) + rrw**2
@@ -132,11 +152,13 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     baro, position with GPS); with white-only sensors the filter is consistent.
     """
     a_sig, a_tau, a_psd = _bias_state(
-        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw
+        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "accel"
     )
-    g_sig, g_tau, g_psd = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw)
+    g_sig, g_tau, g_psd = _bias_state(
+        cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "gyro"
+    )
     if not gps.clock_drift_tau > 0:
-        raise ValueError(f"gps clock drift time constant {gps.clock_drift_tau!r} s: the filter needs tau > 0")
+        raise ValueError(f"gps.clock_drift_tau_s = {gps.clock_drift_tau:g}: the filter's clock model needs tau > 0")
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
         [p, p, cfg.init_alt_sigma_m]
@@ -169,13 +191,16 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     else:
         odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
     pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
-    for key, value in (
-        ("odometer_sigma_mps", odo_sigma),
-        ("baro_sigma_m", baro_sigma),
-        ("pseudorange_sigma_m", pr_sigma),
+    for key, value, sensor in (
+        ("odometer_sigma_mps", odo_sigma, "odometer.noise_sigma_m_per_s"),
+        ("baro_sigma_m", baro_sigma, "baro.*_sigma_m"),
+        ("pseudorange_sigma_m", pr_sigma, "gps.noise_sigma_m and gps.range_error_sigma_m"),
     ):
         if not value > 0:
-            raise ValueError(f"filter.{key}: the sensor model has no noise, so set a measurement sigma > 0")
+            raise ValueError(
+                f"filter.{key} = {getattr(cfg, key):g}: the sensor model has no noise ({sensor} = 0), "
+                f"so the filter needs filter.{key} > 0"
+            )
     return FilterParams(
         init_sigma=jnp.asarray(init_sigma),
         draw_initial_errors=jnp.asarray(cfg.draw_initial_errors),

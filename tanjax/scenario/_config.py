@@ -7,12 +7,13 @@ from typing import NamedTuple
 import numpy as np
 
 from tanjax import earth
+from tanjax._errors import InputError
 from tanjax.terrain import TerrainMap
 
 field = dataclasses.field
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario that cannot be driven; the message names the config key and value."""
 
 
@@ -40,7 +41,11 @@ class ScenarioConfig:
 
     waypoints: tuple[tuple[float, float], ...] = field(
         default=JACKSBORO_ROUTE,
-        metadata={"doc": "route points: [lat_deg, lon_deg], or [north_m, east_m] (waypoint_frame)"},
+        metadata={
+            "min": -1e7,
+            "max": 1e7,
+            "doc": "route points: [lat_deg, lon_deg], or [north_m, east_m] (waypoint_frame)",
+        },
     )
     waypoint_frame: str = field(
         default="lat_lon_deg",
@@ -49,8 +54,10 @@ class ScenarioConfig:
     waypoint_origin_deg: tuple[float, ...] = field(
         default=(),
         metadata={
+            "min": -360.0,
+            "max": 360.0,
             "doc": "[lat_deg, lon_deg] that north_east_m waypoints start from; empty: the "
-            "map's metric origin (its centre for synthetic maps, cell [0, 0] for geographic ones)"
+            "map's metric origin (its centre for synthetic maps, cell [0, 0] for geographic ones)",
         },
     )
     waypoint_radius_m: float = field(
@@ -69,7 +76,8 @@ class ScenarioConfig:
     start_from_rest: bool = False
     max_accel_mps2: float = field(default=2.0, metadata={"min": 0.01, "max": 100.0})
     tercom_margin_m: float = field(
-        default=1000.0, metadata={"min": 0.0, "doc": "distance the whole trajectory keeps from the map edge"}
+        default=1000.0,
+        metadata={"min": 0.0, "max": 1e6, "doc": "distance the whole trajectory keeps from the map edge"},
     )
 
     def __post_init__(self):
@@ -83,9 +91,12 @@ class ScenarioConfig:
                 raise ScenarioError(f"waypoints[{i}] = {_fmt(wp)}: expected two finite numbers")
             if self.waypoint_frame == "lat_lon_deg" and not (abs(wp[0]) < 89.0 and abs(wp[1]) <= 360.0):
                 raise ScenarioError(f"waypoints[{i}] = {_fmt(wp)}: not a [lat_deg, lon_deg] (|lat| < 89)")
-        if len(self.waypoint_origin_deg) not in (0, 2):
+        if len(self.waypoint_origin_deg) not in (0, 2) or (
+            self.waypoint_origin_deg and abs(self.waypoint_origin_deg[0]) >= 89.0
+        ):
             raise ScenarioError(
-                f"waypoint_origin_deg = {_fmt(self.waypoint_origin_deg)}: expected [] or [lat_deg, lon_deg]"
+                f"waypoint_origin_deg = {_fmt(self.waypoint_origin_deg)}: "
+                "expected [] or [lat_deg, lon_deg] (|lat| < 89)"
             )
         steps = self.duration_s * self.imu_rate_hz
         if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:

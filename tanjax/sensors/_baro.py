@@ -49,12 +49,14 @@ class BaroParams(NamedTuple):
 class BaroConfig:
     """[baro]: barometric altimeter errors (1-sigma values)."""
 
-    bias_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "turn-on bias"})
-    scale_factor_sigma: float = field(default=0.01, metadata={"min": 0.0, "doc": "scale-factor error (-)"})
-    atmospheric_sigma_m: float = field(default=1.0, metadata={"min": 0.0, "doc": "atmospheric-change error"})
-    atmospheric_tau_s: float = field(default=500.0, metadata={"min": 0.0, "doc": "its time constant"})
-    delay_tau_s: float = field(default=1.0, metadata={"min": 0.0, "doc": "device lag time constant"})
-    noise_sigma_m: float = field(default=0.5, metadata={"min": 0.0, "doc": "white measurement noise"})
+    bias_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "max": 1e3, "doc": "turn-on bias"})
+    scale_factor_sigma: float = field(default=0.01, metadata={"min": 0.0, "max": 1.0, "doc": "scale-factor error (-)"})
+    atmospheric_sigma_m: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e3, "doc": "atmospheric-change error"}
+    )
+    atmospheric_tau_s: float = field(default=500.0, metadata={"min": 0.0, "max": 1e7, "doc": "its time constant"})
+    delay_tau_s: float = field(default=1.0, metadata={"min": 0.0, "max": 100.0, "doc": "device lag time constant"})
+    noise_sigma_m: float = field(default=0.5, metadata={"min": 0.0, "max": 1e3, "doc": "white measurement noise"})
 
     def params(self) -> BaroParams:
         return BaroParams(

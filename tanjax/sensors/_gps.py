@@ -123,19 +123,29 @@ class GpsConfig:
     """[gps]: constellation and pseudorange errors (1-sigma values)."""
 
     elevation_mask_deg: float = field(default=10.0, metadata={"min": 0.0, "max": 90.0, "doc": "elevation mask"})
-    noise_sigma_m: float = field(default=0.5, metadata={"min": 0.0, "doc": "white code noise"})
-    range_error_sigma_m: float = field(default=4.0, metadata={"min": 0.0, "doc": "lumped sat/atmosphere error"})
-    range_error_tau_s: float = field(default=1800.0, metadata={"min": 0.0, "doc": "its time constant"})
-    clock_bias_sigma_m: float = field(default=100.0, metadata={"min": 0.0, "doc": "initial receiver clock bias"})
-    clock_drift_sigma_m_per_s: float = field(default=4.2, metadata={"min": 0.0, "doc": "clock drift sigma"})
-    clock_drift_tau_s: float = field(default=1000.0, metadata={"min": 0.0, "doc": "clock drift time constant"})
-    clock_phase_psd_m2_per_s: float = field(default=0.009, metadata={"min": 0.0, "doc": "clock phase random walk"})
-    n_planes: int = field(default=6, metadata={"min": 1, "doc": "orbital planes"})
-    sats_per_plane: int = field(default=4, metadata={"min": 1, "doc": "satellites per plane"})
+    noise_sigma_m: float = field(default=0.5, metadata={"min": 0.0, "max": 1e3, "doc": "white code noise"})
+    range_error_sigma_m: float = field(
+        default=4.0, metadata={"min": 0.0, "max": 1e4, "doc": "lumped sat/atmosphere error"}
+    )
+    range_error_tau_s: float = field(default=1800.0, metadata={"min": 0.0, "max": 1e7, "doc": "its time constant"})
+    clock_bias_sigma_m: float = field(
+        default=100.0, metadata={"min": 0.0, "max": 1e7, "doc": "initial receiver clock bias"}
+    )
+    clock_drift_sigma_m_per_s: float = field(default=4.2, metadata={"min": 0.0, "max": 1e4, "doc": "clock drift sigma"})
+    clock_drift_tau_s: float = field(
+        default=1000.0, metadata={"above": 0.0, "max": 1e7, "doc": "clock drift time constant"}
+    )
+    clock_phase_psd_m2_per_s: float = field(
+        default=0.009, metadata={"min": 0.0, "max": 1e4, "doc": "clock phase random walk"}
+    )
+    n_planes: int = field(default=6, metadata={"min": 1, "max": 10, "doc": "orbital planes"})
+    sats_per_plane: int = field(default=4, metadata={"min": 1, "max": 12, "doc": "satellites per plane"})
     inclination_deg: float = field(default=55.0, metadata={"min": 0.0, "max": 180.0, "doc": "orbit inclination"})
-    orbit_radius_km: float = field(default=26_560.0, metadata={"min": 6_500.0, "doc": "orbit radius"})
-    walker_phasing: int = field(default=1, metadata={"min": 0, "doc": "Walker phasing factor F"})
-    epoch_s: float = field(default=0.0, metadata={"doc": "constellation time at simulation time 0"})
+    orbit_radius_km: float = field(default=26_560.0, metadata={"min": 6_500.0, "max": 1e5, "doc": "orbit radius"})
+    walker_phasing: int = field(default=1, metadata={"min": 0, "max": 100, "doc": "Walker phasing factor F"})
+    epoch_s: float = field(
+        default=0.0, metadata={"min": -1e9, "max": 1e9, "doc": "constellation time at simulation time 0"}
+    )
 
     def params(self) -> GpsParams:
         return GpsParams(

@@ -190,8 +190,8 @@ IMU_GRADES = {
 }
 
 
-def _override(doc):
-    return field(default=None, metadata={"min": 0.0, "doc": doc + " (unset: the grade's value)"})
+def _override(doc, maximum):
+    return field(default=None, metadata={"min": 0.0, "max": maximum, "doc": doc + " (unset: the grade's value)"})
 
 
 @dataclass(frozen=True)
@@ -199,25 +199,25 @@ class ImuConfig:
     """[imu]: a named grade plus optional per-parameter overrides (1-sigma, per axis)."""
 
     grade: str = field(default="paper_low", metadata={"choices": tuple(IMU_GRADES), "doc": "IMU grade"})
-    accel_bias_mg: float | None = _override("accelerometer turn-on bias")
-    gyro_bias_deg_per_h: float | None = _override("gyro turn-on drift")
-    accel_gm_sigma_mg: float | None = _override("accelerometer Gauss-Markov bias sigma")
-    accel_gm_tau_s: float | None = _override("accelerometer Gauss-Markov time constant")
-    gyro_gm_sigma_deg_per_h: float | None = _override("gyro Gauss-Markov drift sigma")
-    gyro_gm_tau_s: float | None = _override("gyro Gauss-Markov time constant")
-    vrw_m_per_s_per_sqrt_h: float | None = _override("velocity random walk")
-    accel_noise_ug_per_sqrt_hz: float | None = _override("accelerometer noise density (instead of VRW)")
-    arw_deg_per_sqrt_h: float | None = _override("angle random walk")
-    gyro_noise_deg_per_s_per_sqrt_hz: float | None = _override("gyro noise density (instead of ARW)")
-    accel_rrw_mg_per_sqrt_h: float | None = _override("accelerometer bias random walk")
-    gyro_rrw_deg_per_h_per_sqrt_h: float | None = _override("gyro rate random walk")
-    accel_scale_factor_ppm: float | None = _override("accelerometer scale-factor error")
-    gyro_scale_factor_ppm: float | None = _override("gyro scale-factor error")
-    accel_misalignment_mrad: float | None = _override("accelerometer axis misalignment")
-    gyro_misalignment_mrad: float | None = _override("gyro axis misalignment")
-    gyro_g_sensitivity_deg_per_h_per_g: float | None = _override("g-sensitive gyro drift")
-    accel_quantum_mm_per_s: float | None = _override("velocity-increment quantum")
-    gyro_quantum_urad: float | None = _override("angle-increment quantum")
+    accel_bias_mg: float | None = _override("accelerometer turn-on bias", 1e3)
+    gyro_bias_deg_per_h: float | None = _override("gyro turn-on drift", 3.6e5)
+    accel_gm_sigma_mg: float | None = _override("accelerometer Gauss-Markov bias sigma", 1e3)
+    accel_gm_tau_s: float | None = _override("accelerometer Gauss-Markov time constant", 1e7)
+    gyro_gm_sigma_deg_per_h: float | None = _override("gyro Gauss-Markov drift sigma", 3.6e5)
+    gyro_gm_tau_s: float | None = _override("gyro Gauss-Markov time constant", 1e7)
+    vrw_m_per_s_per_sqrt_h: float | None = _override("velocity random walk", 100.0)
+    accel_noise_ug_per_sqrt_hz: float | None = _override("accelerometer noise density (instead of VRW)", 1e6)
+    arw_deg_per_sqrt_h: float | None = _override("angle random walk", 100.0)
+    gyro_noise_deg_per_s_per_sqrt_hz: float | None = _override("gyro noise density (instead of ARW)", 10.0)
+    accel_rrw_mg_per_sqrt_h: float | None = _override("accelerometer bias random walk", 1e3)
+    gyro_rrw_deg_per_h_per_sqrt_h: float | None = _override("gyro rate random walk", 1e4)
+    accel_scale_factor_ppm: float | None = _override("accelerometer scale-factor error", 1e5)
+    gyro_scale_factor_ppm: float | None = _override("gyro scale-factor error", 1e5)
+    accel_misalignment_mrad: float | None = _override("accelerometer axis misalignment", 100.0)
+    gyro_misalignment_mrad: float | None = _override("gyro axis misalignment", 100.0)
+    gyro_g_sensitivity_deg_per_h_per_g: float | None = _override("g-sensitive gyro drift", 1e4)
+    accel_quantum_mm_per_s: float | None = _override("velocity-increment quantum", 1e3)
+    gyro_quantum_urad: float | None = _override("angle-increment quantum", 1e5)
 
     def __post_init__(self):
         if self.grade not in IMU_GRADES:

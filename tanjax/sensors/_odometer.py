@@ -35,9 +35,13 @@ class OdometerParams(NamedTuple):
 class OdometerConfig:
     """[odometer]: speed-sensor errors."""
 
-    noise_sigma_m_per_s: float = field(default=0.1, metadata={"min": 0.0, "doc": "white speed noise (1-sigma)"})
-    scale_factor_sigma: float = field(default=0.0, metadata={"min": 0.0, "doc": "scale-factor error (1-sigma, -)"})
-    quantum_m: float = field(default=0.0, metadata={"min": 0.0, "doc": "distance per pulse (0: none)"})
+    noise_sigma_m_per_s: float = field(
+        default=0.1, metadata={"min": 0.0, "max": 100.0, "doc": "white speed noise (1-sigma)"}
+    )
+    scale_factor_sigma: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 1.0, "doc": "scale-factor error (1-sigma, -)"}
+    )
+    quantum_m: float = field(default=0.0, metadata={"min": 0.0, "max": 10.0, "doc": "distance per pulse (0: none)"})
 
     def params(self) -> OdometerParams:
         return OdometerParams(float(self.noise_sigma_m_per_s), float(self.scale_factor_sigma), float(self.quantum_m))

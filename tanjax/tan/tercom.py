@@ -81,7 +81,7 @@ _UNROLL = 8  # scan unroll of the window correlation (measured best of 1, 4, 8, 
 class TercomConfig:
     """The `[tercom]` section."""
 
-    profile_length: int = field(default=64, metadata={"min": 4, "doc": "profile samples N"})
+    profile_length: int = field(default=64, metadata={"min": 4, "max": 1024, "doc": "profile samples N"})
     sample_spacing_cells: float = field(
         default=1.0,
         metadata={"min": 0.1, "max": 10.0, "doc": "along-track distance between profile samples, in map cells"},
@@ -90,6 +90,7 @@ class TercomConfig:
         default=64,
         metadata={
             "min": 1,
+            "max": 1024,
             "doc": "samples pushed between fix attempts; the overlap "
             "of successive profiles is profile_length - fix_interval_samples",
         },
@@ -105,6 +106,7 @@ class TercomConfig:
         default=4,
         metadata={
             "min": 1,
+            "max": 200,
             "doc": "the search always covers +-this many cells about the INS "
             "position, however small the filter's sigma (map and baro errors move the "
             "minimum by a cell or two, and the best must be bracketed)",
@@ -115,20 +117,20 @@ class TercomConfig:
         default=0.8, metadata={"min": 0.0, "max": 1.0, "doc": "accept if best / second-best local minimum < this"}
     )
     exclusion_cells: int = field(
-        default=2, metadata={"min": 1, "doc": "Chebyshev radius around the best with no competitor"}
+        default=2, metadata={"min": 1, "max": 200, "doc": "Chebyshev radius around the best with no competitor"}
     )
     min_roughness_m: float = field(
-        default=5.0, metadata={"min": 0.0, "doc": "minimum std of the measured profile (sigma_T)"}
+        default=5.0, metadata={"min": 0.0, "max": 1e3, "doc": "minimum std of the measured profile (sigma_T)"}
     )
     subcell: bool = field(default=True, metadata={"doc": "Gauss-Newton sub-cell refinement"})
     fix_sigma_floor_m: float = field(
-        default=5.0, metadata={"min": 0.0, "doc": "1-sigma added in quadrature to the fix noise, N and E"}
+        default=5.0, metadata={"min": 0.0, "max": 1e4, "doc": "1-sigma added in quadrature to the fix noise, N and E"}
     )
     chi2_gate_prob: float = field(
         default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"}
     )
     height_fix: bool = field(default=True, metadata={"doc": "also fix height from the map at the fix"})
-    map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "doc": "map height error 1-sigma"})
+    map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "max": 1e3, "doc": "map height error 1-sigma"})
 
     def __post_init__(self):
         if self.exclusion_cells >= self.window_cells:

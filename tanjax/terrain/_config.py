@@ -4,7 +4,7 @@ import dataclasses
 from pathlib import Path
 
 from tanjax.terrain import _synthetic as syn
-from tanjax.terrain._loaders import NODATA_MODES, jacksboro, load_map, load_raster, resample
+from tanjax.terrain._loaders import NODATA_MODES, TerrainError, jacksboro, load_map, load_raster, resample
 from tanjax.terrain._map import TerrainMap
 
 field = dataclasses.field
@@ -14,10 +14,6 @@ PRESETS = {"paper_terrain1": syn.paper_terrain1, "paper_terrain2": syn.paper_ter
 RASTER_SUFFIXES = (".dt0", ".dt1", ".dt2", ".tif", ".tiff")
 HDF5_SUFFIXES = (".h5", ".hdf5")
 MAX_CELLS_PER_SIDE = 8001  # 64 M cells, 0.5 GB of float64
-
-
-class TerrainError(ValueError):
-    """A terrain that cannot be built; the message names the config key or the file."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +48,7 @@ class TerrainConfig:
     period_north_m: float = field(
         default=0.0, metadata={"min": 0.0, "max": 1e6, "doc": "ridge belts repeat north every this; 0: no belts"}
     )
-    seed: int = field(default=0, metadata={"min": 0, "doc": "synthetic terrain seed"})
+    seed: int = field(default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "synthetic terrain seed"})
     size_km: float = field(default=36.0, metadata={"min": 0.01, "max": 2000.0, "doc": "synthetic map side"})
     cell_m: float = field(default=30.0, metadata={"min": 0.1, "max": 10000.0, "doc": "synthetic map cell"})
     origin_lat_deg: float = field(

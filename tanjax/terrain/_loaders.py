@@ -11,12 +11,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from tanjax._atomic import atomic_path
+from tanjax._errors import InputError
 from tanjax.terrain._map import TerrainMap, _bicubic, geographic_map
 
 ARCSEC = np.pi / (180.0 * 3600.0)  # one arc-second (rad)
 NODATA_MODES = ("error", "fill", "nan")
 HDF5_FORMAT = "tanjax.terrain"
 HDF5_VERSION = 1
+
+
+class TerrainError(InputError):
+    """A terrain that cannot be built; the message names the config key or the file."""
 
 
 def jacksboro(resample_arcsec=None) -> TerrainMap:
@@ -106,14 +111,16 @@ def _handle_voids(heights, nodata, where):
     void = ~np.isfinite(heights)
     if not void.any() or nodata == "nan":
         return heights
+    if void.all():
+        raise TerrainError(f"{where}: every cell is void (nodata)")
     if nodata == "fill":
         return fill_voids(heights)
     if nodata == "error":
-        raise ValueError(
+        raise TerrainError(
             f"{where}: {int(void.sum())} void (nodata) cells; load with nodata='fill' to fill them "
             "by interpolation or nodata='nan' to keep them as off-map"
         )
-    raise ValueError(f"nodata must be one of {NODATA_MODES}, not {nodata!r}")
+    raise TerrainError(f"nodata must be one of {NODATA_MODES}, not {nodata!r}")
 
 
 def load_raster(path, nodata="error") -> TerrainMap:
@@ -124,23 +131,30 @@ def load_raster(path, nodata="error") -> TerrainMap:
     posts and point-registered GeoTIFFs); rows are flipped to run north. Voids (the
     raster's nodata value, masked or non-finite pixels) raise by default; nodata='fill'
     fills them (`fill_voids`), nodata='nan' keeps them (they then sample as off-map).
+    A file rasterio cannot read (corrupt, truncated) raises TerrainError naming it.
     """
     try:
         import rasterio
-    except ImportError as err:  # pragma: no cover - depends on the installation
-        raise ImportError("reading DTED / GeoTIFF needs rasterio: pip install 'tanjax[geo]'") from err
+        from rasterio.errors import RasterioError
+    except ImportError:  # pragma: no cover - depends on the installation
+        raise TerrainError(f"{path}: reading DTED / GeoTIFF needs rasterio: pip install 'tanjax[geo]'") from None
     if nodata not in NODATA_MODES:
-        raise ValueError(f"nodata must be one of {NODATA_MODES}, not {nodata!r}")
-    with rasterio.open(path) as ds:
-        if ds.crs is None or not ds.crs.is_geographic:
-            raise ValueError(
-                f"{path}: CRS {ds.crs} is not geographic lat/lon; reproject it first (gdalwarp -t_srs EPSG:4326)"
-            )
-        t = ds.transform
-        if t.b != 0 or t.d != 0:
-            raise ValueError(f"{path}: rotated rasters are not supported")
-        band = ds.read(1, masked=True)
-        rows, cols = ds.height, ds.width
+        raise TerrainError(f"nodata must be one of {NODATA_MODES}, not {nodata!r}")
+    try:
+        with rasterio.open(path) as ds:
+            if ds.crs is None or not ds.crs.is_geographic:
+                raise TerrainError(
+                    f"{path}: CRS {ds.crs} is not geographic lat/lon; reproject it first (gdalwarp -t_srs EPSG:4326)"
+                )
+            t = ds.transform
+            if t.b != 0 or t.d != 0:
+                raise TerrainError(f"{path}: rotated rasters are not supported")
+            band = ds.read(1, masked=True)
+            rows, cols = ds.height, ds.width
+    except RasterioError as e:
+        raise TerrainError(f"{path}: cannot read as DTED / GeoTIFF ({_one_line(e)})") from None
+    if rows < 3 or cols < 3 or not (t.a and t.e):
+        raise TerrainError(f"{path}: {rows} x {cols} pixels of {t.e:g} x {t.a:g} deg: not an elevation grid")
     heights = np.ma.filled(band.astype(np.float64), np.nan)
     lat_first, lon_first = t.f + 0.5 * t.e, t.c + 0.5 * t.a  # centre of pixel (0, 0), degrees
     if t.e < 0:  # north-up: pixel row 0 is the north edge
@@ -169,15 +183,36 @@ def save_map(m: TerrainMap, path):
         f.create_dataset("heights", data=np.asarray(m.heights, dtype=np.float64), compression="gzip")
 
 
+def _one_line(e):
+    return " ".join(str(e).split())
+
+
+_MAP_ATTRS = {"lat0_rad": (), "lon0_rad": (), "dlat_rad": (), "dlon_rad": (), "spacing_m": (2,), "origin_m": (2,)}
+
+
 def load_map(path) -> TerrainMap:
-    """Read a TerrainMap written by `save_map`."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != HDF5_FORMAT:
-            raise ValueError(f"{path}: not a tanjax terrain file (format attribute {f.attrs.get('format')!r})")
-        if int(f.attrs["version"]) > HDF5_VERSION:
-            raise ValueError(f"{path}: terrain file version {int(f.attrs['version'])} is newer than this tanjax")
-        heights = f["heights"][...]
-        a = {k: f.attrs[k] for k in ("lat0_rad", "lon0_rad", "dlat_rad", "dlon_rad", "spacing_m", "origin_m")}
+    """Read a TerrainMap written by `save_map`; a file that is not one (corrupt, truncated,
+    missing attributes, non-finite or misshapen values) raises TerrainError naming it."""
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != HDF5_FORMAT:
+                raise TerrainError(f"{path}: not a tanjax terrain file (format attribute {f.attrs.get('format')!r})")
+            if int(f.attrs.get("version", -1)) not in range(1, HDF5_VERSION + 1):
+                raise TerrainError(f"{path}: terrain file version {f.attrs.get('version')!r} (this tanjax reads 1)")
+            missing = [k for k in ("heights",) if k not in f] + [k for k in _MAP_ATTRS if k not in f.attrs]
+            if missing:
+                raise TerrainError(f"{path}: missing {', '.join(missing)}")
+            heights = np.asarray(f["heights"][...], dtype=np.float64)
+            a = {k: np.asarray(f.attrs[k], dtype=np.float64) for k in _MAP_ATTRS}
+    except (OSError, KeyError, TypeError) as e:  # h5py's errors for a damaged file
+        raise TerrainError(f"{path}: cannot read as a tanjax terrain file ({_one_line(e)})") from None
+    if heights.ndim != 2 or min(heights.shape) < 3:
+        raise TerrainError(f"{path}: heights has shape {heights.shape}, expected [rows >= 3, cols >= 3]")
+    for k, shape in _MAP_ATTRS.items():
+        if a[k].shape != shape or not np.all(np.isfinite(a[k])):
+            raise TerrainError(f"{path}: attrs[{k!r}] = {a[k].tolist()}: expected {len(shape) or 1} finite number(s)")
+    if not (a["dlat_rad"] > 0 and a["dlon_rad"] > 0):
+        raise TerrainError(f"{path}: cell spacing {a['dlat_rad']} x {a['dlon_rad']} rad: must be > 0")
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
     return TerrainMap(
         f64(heights),
