@@ -353,18 +353,21 @@ def difference(stored, new, label="this run"):
     return f"stored: {only(a, b)}; {label}: {only(b, a)}"
 
 
-def load_config(path, overrides=()):
-    """Read, override and validate a TOML config file."""
-    path = Path(path)
+def read_toml(path):
+    """A TOML file as a dict; an unreadable, non-UTF-8 or invalid one is a ConfigError."""
     try:
-        raw = path.read_text(encoding="utf-8")
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"{path}: not a text (UTF-8) file (byte {e.start})") from None
-    try:
-        data = tomllib.loads(raw)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
+
+
+def load_config(path, overrides=()):
+    """Read, override and validate a TOML config file."""
+    path = Path(path)
+    data = read_toml(path)
     data = apply_overrides(data, overrides, source=f"{path}: --set")
     return from_dict(data, source=str(path), base_dir=str(path.parent))

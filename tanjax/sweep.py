@@ -52,7 +52,7 @@ import numpy as np
 
 from tanjax import engine, io, metrics, terrain
 from tanjax._atomic import atomic_path
-from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, difference, from_dict, load_config
+from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, difference, from_dict, load_config, read_toml
 from tanjax.report import markdown
 from tanjax.scenario import build_truth
 
@@ -133,12 +133,7 @@ def _keys(path, name, table):
 def load_sweep(path) -> Sweep:
     """Read and check a sweep file (its points are validated by `expand`)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    data = read_toml(path)
     for k in data:
         if k not in _TOP_KEYS:
             raise ConfigError(f"{path}: {k}: unknown key (known: {', '.join(_TOP_KEYS)})")
@@ -193,7 +188,7 @@ def expand(sweep: Sweep, overrides=()) -> list[Point]:
         if dotted in sweep.axes:
             raise ConfigError(f"{sweep.path}: --set {item!r}: {dotted} is an axis of the sweep")
     load_config(sweep.base)  # the base on its own: its errors name the base file
-    data = tomllib.loads(sweep.base.read_text(encoding="utf-8"))
+    data = read_toml(sweep.base)
     columns = sweep.axes.values()
     combos = list(itertools.product(*columns) if sweep.mode == "grid" else zip(*columns))
     width = max(3, len(str(len(combos) - 1)))
@@ -496,6 +491,8 @@ def read_index(sweep_dir):
             table = list(csv.reader(f))
     except FileNotFoundError:
         raise io.FileFormatError(f"{path}: no sweep index (run `tanjax sweep SWEEP.toml --out {sweep_dir}`)") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise io.FileFormatError(f"{path}: cannot read as a sweep index ({e})") from None
     head = table[0] if table else []
     if head[:1] != ["point"] or "n_tracks" not in head or head[-1:] != ["file"]:
         raise io.FileFormatError(f"{path}: not a sweep index (header {head!r})")

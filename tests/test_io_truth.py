@@ -120,5 +120,5 @@ def test_bad_truth_files_name_the_file_and_dataset(truth, tmp_path):
 
     with pytest.raises(io.FileFormatError, match=r"'time_s' is not sampled every dt_s = 0.01 s"):
         io.read_truth(variant("jitter.h5", jitter))
-    with pytest.raises(io.FileFormatError, match=r"nothere\.h5: cannot open"):
+    with pytest.raises(io.FileFormatError, match=r"nothere\.h5: no such file"):
         io.read_truth(tmp_path / "nothere.h5")
