@@ -109,7 +109,7 @@ def cmd_run(args):
 
 
 def cmd_report(args):
-    from tanjax import io, report
+    from tanjax import io, provenance, report
 
     if args.sweep:
         from tanjax import sweep
@@ -120,6 +120,10 @@ def cmd_report(args):
     loaded = [io.read_summary(p) for p in args.results]
     rows = [(str(p), s) for p, s in zip(args.results, loaded)]
     print(report.csv(rows) if args.csv else report.table(rows))
+    if not args.csv:
+        print()
+        for p in args.results:
+            print(provenance.line(p, io.read_provenance(p)))
     if args.figures:
         written = report.figures(args.results, args.figures)
         for w in written:
