@@ -85,7 +85,7 @@ def cmd_run(args):
     writes = _distributed(args)
     truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
     engine.make_schedule(config, truth, terrain_map)  # its checks, before anything is written
-    writer = io.ResultsWriter(out, config, n, seed, terrain_map, truth, resume=args.resume) if writes else None
+    writer = io.ResultsWriter(out, config, n, seed, terrain_map, truth, args.resume, keep_part=True) if writes else None
     with writer or contextlib.nullcontext():
         resumed = writer.tracks_done if writes else 0
         if resumed:

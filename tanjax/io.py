@@ -167,8 +167,8 @@ class ResultsWriter:
 
     Use as a context manager: the data go to `.NAME.part` beside `path`, flushed after each
     chunk (`write_chunk`) with the count of completed tracks in attrs['tracks_done'], and
-    renamed onto `path` after `finish`. An exception or Ctrl-C removes the part file when
-    no chunk was completed and keeps it otherwise; so does a kill. With `resume=True` an
+    renamed onto `path` after `finish`. An exception or Ctrl-C removes the part file,
+    unless `keep_part` and a chunk was completed (a kill leaves it too). With `resume=True` an
     existing part file of the same run (config text, seed, track count, map and truth
     hashes) is continued: `tracks_done` tracks are kept, `stored_pos_err` gives their
     errors back chunk by chunk, and `engine.run` runs the rest; a part file of another run
@@ -177,10 +177,11 @@ class ResultsWriter:
     The attributes carry the run's provenance (`tanjax.provenance`).
     """
 
-    def __init__(self, path, config, n_tracks, seed, terrain_map=None, truth=None, resume=False):
+    def __init__(self, path, config, n_tracks, seed, terrain_map=None, truth=None, resume=False, keep_part=False):
         self.path = Path(path)
         self.part = part_path(self.path)
-        self.config, self.n_tracks, self.seed, self.resume = config, n_tracks, seed, resume
+        self.config, self.n_tracks, self.seed = config, n_tracks, seed
+        self.resume, self.keep_part = resume, keep_part
         self._provenance = provenance.describe(terrain_map, truth)
         self._file = None
         self._finished = False
@@ -316,7 +317,7 @@ class ResultsWriter:
         if exc_type is None and self._finished:
             commit(self.part, self.path)
             return False
-        if exc_type is None or not done:
+        if exc_type is None or not (done and self.keep_part):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.part)
         if exc_type is None:

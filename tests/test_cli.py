@@ -107,3 +107,49 @@ def test_notebook_executes_on_a_small_run(results_file):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs)
+
+
+QUICKSTART = ROOT / "configs" / "quickstart.toml"
+
+
+@pytest.mark.parametrize(
+    "extra, line",
+    [
+        (["--tracks", "0"], "--tracks (monte_carlo.n_tracks) = 0: must be >= 1"),
+        (["--tracks", "-3"], "--tracks (monte_carlo.n_tracks) = -3: must be >= 1"),
+        (["--seed", "-1"], "--seed (monte_carlo.seed) = -1: must be >= 0"),
+        (["--set", "gps.clock_drift_tau_s=0"], f"{QUICKSTART}: gps.clock_drift_tau_s = 0.0: must be > 0.0"),
+        (
+            ["--set", "odometer.noise_sigma_m_per_s=0"],
+            f"{QUICKSTART}: filter.odometer_sigma_mps = 0: the sensor model has no noise "
+            "(odometer.noise_sigma_m_per_s = 0), so the filter needs filter.odometer_sigma_mps > 0",
+        ),
+        (
+            ["--set", "output.stats_window_s=[900,1000]"],
+            f"{QUICKSTART}: output.stats_window_s = [900.0, 1000.0]: the statistics window holds no output "
+            "epoch of the 650 s run (one every 1 s)",
+        ),
+        (
+            ["--set", "scenario.duration_s=0.5"],
+            f"{QUICKSTART}: scenario.duration_s = 0.5: shorter than one output epoch (1 s at output.rate_hz = 1)",
+        ),
+        (["--set", "scenario.speed_mps=nan"], f"{QUICKSTART}: scenario.speed_mps = nan: must be a finite number"),
+    ],
+)
+def test_the_issue_18_cases_are_one_line_before_any_work(tmp_path, capsys, extra, line):
+    """The cases of issue 18 that ended in tracebacks: one line, exit 2, nothing written."""
+    out = tmp_path / "out" / "r.h5"
+    assert cli.main(["run", str(QUICKSTART), "--out", str(out), "--quiet", *extra]) == 2
+    assert capsys.readouterr().err == f"tanjax: error: {line}\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_shorter_than_one_fix_interval_is_one_line(small_config_path, tmp_path, capsys):
+    out = tmp_path / "r.h5"
+    argv = ["run", str(small_config_path), "--out", str(out), "--set", "scenario.duration_s=10", "--quiet"]
+    assert cli.main(argv + ["--set", "aiding.tercom=[[0, 10]]", "--set", "output.stats_window_s=[0, 10]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(
+        "scenario.duration_s = 10: shorter than one TERCOM fix interval (16 s: tercom.fix_interval_samples = 16)"
+    )
+    assert list(tmp_path.iterdir()) == []

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import tanjax
-from tanjax import cli, engine, io, sweep, terrain
+from tanjax import cli, engine, io, provenance, sweep, terrain
 from tanjax.config import ConfigError, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -255,7 +255,10 @@ def test_sweep_points_equal_single_runs(swept, singles):
         # that summary is the single run's to the series' round-off (rtol 1e-9, as above)
         np.testing.assert_allclose(row["rms_horizontal_m"], np.hypot(*res.summary.rms_error_ned_m[:2]), rtol=1e-12)
         np.testing.assert_allclose(res.summary.rms_error_ned_m, s.rms_error_ned_m, rtol=1e-9)
-        r = terrain.roughness(terrain.load_terrain(single.config.terrain))
+        m = terrain.load_terrain(single.config.terrain)
+        stored = io.read_provenance(swept / row["file"])
+        assert stored["map_heights_sha256"] == provenance.sha256(m.heights) and len(stored["truth_sha256"]) == 64
+        r = terrain.roughness(m)
         assert (row["sigma_t_m"], row["sigma_z_m"], row["sigma_z_area_m"]) == (
             r.sigma_t_m,
             r.sigma_z_m,
