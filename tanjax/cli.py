@@ -76,13 +76,13 @@ def cmd_run(args):
 
     n = _flag(args.tracks, "monte_carlo", "n_tracks", "--tracks")
     seed = _flag(args.seed, "monte_carlo", "seed", "--seed")
+    writes = _distributed(args)  # before anything starts JAX
     config = _load(args)
     n = config.monte_carlo.n_tracks if n is None else n
     seed = config.monte_carlo.seed if seed is None else seed
     out = _out_path(args.out or config.output.path)
     if not Path(out).is_absolute() and args.out is None:
         out = Path.cwd() / out
-    writes = _distributed(args)
     truth, terrain_map = tanjax.simulate_truth(config, return_map=True)
     engine.make_schedule(config, truth, terrain_map)  # its checks, before anything is written
     writer = io.ResultsWriter(out, config, n, seed, terrain_map, truth, args.resume, keep_part=True) if writes else None

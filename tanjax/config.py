@@ -7,8 +7,8 @@ accepted for a float, a list for a tuple); a number must be finite; field metada
 `min` (inclusive) or `above` (exclusive), `max` and `choices`, and every numeric field has
 a lower and an upper bound (`numeric_fields`, checked by the tests). Then the cross-key
 constraints (`check`): the run holds an output epoch, the statistics window holds one,
-and the filter's parameters can be built from the sensor models (`filter_params`, which
-needs positive measurement sigmas and time constants). Every problem is one `ConfigError`
+and the filter's noise model can be built from the sensor models (`filter.noise_model`,
+which needs positive measurement sigmas and time constants). Every problem is one `ConfigError`
 line naming the file, the key and the value.
 """
 
@@ -20,7 +20,7 @@ import typing
 from pathlib import Path
 
 from tanjax._errors import InputError
-from tanjax.filter import FilterConfig, filter_params
+from tanjax.filter import FilterConfig, noise_model
 from tanjax.scenario import ScenarioConfig
 from tanjax.sensors import BaroConfig, GpsConfig, ImuConfig, OdometerConfig
 from tanjax.tan import TercomConfig
@@ -306,8 +306,11 @@ def check(c: Config):
     - the run is at least one output epoch long;
     - the statistics window (output.stats_window_s, else the TERCOM aiding span) holds an
       output epoch of the run;
-    - the filter's parameters build from the sensor models (`filter_params`: positive
+    - the filter's noise model builds from the sensor models (`filter.noise_model`: positive
       measurement sigmas, positive bias and clock time constants where used).
+
+    All in Python: a config is checked without starting JAX (so before
+    `jax.distributed.initialize`).
     """
     src, d, rate = c.source, c.scenario.duration_s, c.output.rate_hz
     dt_out = 1.0 / rate
@@ -330,7 +333,7 @@ def check(c: Config):
             f"(one every {dt_out:g} s)"
         )
     try:
-        filter_params(c.filter, c.imu.params(), c.baro.params(), c.odometer.params(), c.gps.params())
+        noise_model(c.filter, c.imu.params(), c.baro.params(), c.odometer.params(), c.gps.params())
     except ValueError as e:
         raise ConfigError(f"{src}: {e}") from None
 

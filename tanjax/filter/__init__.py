@@ -11,7 +11,15 @@ Per track and filter epoch: integrate the IMU compensated with `est.accel_bias`,
 `enabled` mask; each returns (est, UpdateInfo).
 """
 
-from tanjax.filter._config import MAX_GATE_ROWS, FilterConfig, FilterParams, filter_params, gate_thresholds
+from tanjax.filter._config import (
+    MAX_GATE_ROWS,
+    FilterConfig,
+    FilterParams,
+    NoiseModel,
+    filter_params,
+    gate_thresholds,
+    noise_model,
+)
 from tanjax.filter._measurements import (
     PositionFix,
     update_baro,
@@ -31,6 +39,7 @@ __all__ = [
     "Estimate",
     "FilterConfig",
     "FilterParams",
+    "NoiseModel",
     "Linearized",
     "PositionFix",
     "ProcessNoise",
@@ -41,6 +50,7 @@ __all__ = [
     "error_update",
     "feedback",
     "filter_params",
+    "noise_model",
     "gate_thresholds",
     "init_estimate",
     "predict",

@@ -138,6 +138,48 @@ def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw, sensor):
     return sigma, math.inf, (2.0 * gm_sigma**2 / gm_tau if gm_sigma > 0 else 0.0) + rrw**2
 
 
+class NoiseModel(NamedTuple):
+    """The filter's noise model from the sensor models, in Python floats (checked)."""
+
+    accel_bias: tuple  # (initial sigma, tau, driving PSD)
+    gyro_bias: tuple
+    baro: tuple  # (sigma, scale-factor sigma)
+    odometer: tuple  # (sigma, scale-factor sigma)
+    pseudorange_sigma: float
+
+
+def noise_model(cfg: FilterConfig, imu, baro, odo, gps) -> NoiseModel:
+    """The bias states' and measurements' noise the filter takes from the sensor models
+    and [filter] (see `filter_params`); pure Python, so configs are checked with it before
+    anything runs. Raises ValueError, naming the config keys, where a time constant the
+    filter divides by is 0 or a measurement it uses would have no noise."""
+    accel = _bias_state(cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "accel")
+    gyro = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "gyro")
+    if not gps.clock_drift_tau > 0:
+        raise ValueError(f"gps.clock_drift_tau_s = {gps.clock_drift_tau:g}: the filter's clock model needs tau > 0")
+    if cfg.baro_sigma_m > 0:
+        baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
+    else:
+        baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
+        baro_scale = baro.scale_factor_sigma
+    if cfg.odometer_sigma_mps > 0:
+        odo_sigma, odo_scale = cfg.odometer_sigma_mps, 0.0
+    else:
+        odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
+    pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
+    for key, value, sensor in (
+        ("odometer_sigma_mps", odo_sigma, "odometer.noise_sigma_m_per_s"),
+        ("baro_sigma_m", baro_sigma, "baro.*_sigma_m"),
+        ("pseudorange_sigma_m", pr_sigma, "gps.noise_sigma_m and gps.range_error_sigma_m"),
+    ):
+        if not value > 0:
+            raise ValueError(
+                f"filter.{key} = {getattr(cfg, key):g}: the sensor model has no noise ({sensor} = 0), "
+                f"so the filter needs filter.{key} > 0"
+            )
+    return NoiseModel(accel, gyro, (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma)
+
+
 def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     """FilterParams from the [filter] section and the sensor parameters (ImuParams,
     BaroParams, OdometerParams, GpsParams of `tanjax.sensors`).
@@ -151,14 +193,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     averages them down and becomes overconfident in the aided components (height with
     baro, position with GPS); with white-only sensors the filter is consistent.
     """
-    a_sig, a_tau, a_psd = _bias_state(
-        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "accel"
-    )
-    g_sig, g_tau, g_psd = _bias_state(
-        cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "gyro"
-    )
-    if not gps.clock_drift_tau > 0:
-        raise ValueError(f"gps.clock_drift_tau_s = {gps.clock_drift_tau:g}: the filter's clock model needs tau > 0")
+    m = noise_model(cfg, imu, baro, odo, gps)
+    (a_sig, a_tau, a_psd), (g_sig, g_tau, g_psd) = m.accel_bias, m.gyro_bias
+    (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma = m.baro, m.odometer, m.pseudorange_sigma
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
         [p, p, cfg.init_alt_sigma_m]
@@ -181,26 +218,6 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         clock_bias_psd=f64(gps.clock_phase_psd * cfg.clock_psd_factor),
         clock_drift_psd=f64(2.0 * gps.clock_drift_sigma**2 / gps.clock_drift_tau * cfg.clock_psd_factor),
     )
-    if cfg.baro_sigma_m > 0:
-        baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
-    else:
-        baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
-        baro_scale = baro.scale_factor_sigma
-    if cfg.odometer_sigma_mps > 0:
-        odo_sigma, odo_scale = cfg.odometer_sigma_mps, 0.0
-    else:
-        odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
-    pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
-    for key, value, sensor in (
-        ("odometer_sigma_mps", odo_sigma, "odometer.noise_sigma_m_per_s"),
-        ("baro_sigma_m", baro_sigma, "baro.*_sigma_m"),
-        ("pseudorange_sigma_m", pr_sigma, "gps.noise_sigma_m and gps.range_error_sigma_m"),
-    ):
-        if not value > 0:
-            raise ValueError(
-                f"filter.{key} = {getattr(cfg, key):g}: the sensor model has no noise ({sensor} = 0), "
-                f"so the filter needs filter.{key} > 0"
-            )
     return FilterParams(
         init_sigma=jnp.asarray(init_sigma),
         draw_initial_errors=jnp.asarray(cfg.draw_initial_errors),
