@@ -90,6 +90,8 @@ def cmd_run(args):
         resumed = writer.tracks_done if writes else 0
         if resumed:
             print(f"resuming {writer.part}: tracks 0 .. {resumed - 1} of {n} are done", file=sys.stderr)
+        elif args.resume:
+            print(f"no partial run in {writer.part}: running from the start", file=sys.stderr)
         results = tanjax.run(
             config,
             truth=truth,

@@ -298,6 +298,9 @@ class ResultsWriter:
         """Write the time axes, the summary and the timings; the file is renamed into
         place on exit."""
         f = self._file
+        for name in ("time_s", "fixes/time_s", "summary"):  # a run killed while finishing, resumed
+            if name in f:
+                del f[name]
         f["time_s"] = results.time_s
         f["fixes/time_s"] = results.fix_time_s
         s = f.create_group("summary").attrs
