@@ -595,7 +595,8 @@ def run(
         raise ValueError("a resumed run cannot keep the output of the tracks it does not run")
     parts, stats = [], [reduce(pos_err) for pos_err in writer.stored_pos_err()] if first else []
     with _progress(n_tracks, progress) as bar:
-        bar.update(first)
+        if first:
+            bar.update(first)
         for start, count, out in chunks(
             progs, shared, params, n_tracks, seed, config.monte_carlo.chunk_size, devices, bar.update, first
         ):
