@@ -100,9 +100,9 @@ def track_keys(seed, start, count):
     return jax.vmap(jax.random.fold_in, (None, 0))(root, jnp.arange(start, start + count))
 
 
-def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=None, progress=None):
-    """Run tracks 0 .. n_tracks-1 chunk by chunk; yield (start, count, TrackOutput) with host
-    arrays [(p,) count, ...] as each chunk finishes.
+def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=None, progress=None, first_track=0):
+    """Run tracks first_track .. n_tracks-1 chunk by chunk; yield (start, count, TrackOutput)
+    with host arrays [(p,) count, ...] as each chunk finishes.
 
     A chunk is split evenly over `devices` (default `jax.devices()`: every device of every
     process once `jax.distributed.initialize()` has run), in the order of a one-axis device
@@ -144,7 +144,7 @@ def chunks(progs: Programs, shared, params, n_tracks, seed, chunk_size, devices=
 
     slots = [(d, i * per_device) for i, d in enumerate(devices) if d in inputs]  # (device, first track)
     with concurrent.futures.ThreadPoolExecutor(len(local)) as pool:
-        for start in range(0, n_tracks, chunk):
+        for start in range(first_track, n_tracks, chunk):
             count = min(chunk, n_tracks - start)
             keys = np.asarray(track_keys(seed, start, chunk))  # a full chunk: one compiled shape
             futures = [

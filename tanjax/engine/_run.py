@@ -110,7 +110,9 @@ def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Para
 class Recorder:
     """One run's chunks as they arrive: per-chunk track statistics, the results writer (if
     any, see `tanjax.io.ResultsWriter`) and, with `keep_output`, the time series; then the
-    `Results`, with the run's bound."""
+    `Results`, with the run's bound. A writer resuming a part file gives back its completed
+    tracks' errors (their statistics are recomputed), and the run continues after them
+    (`first_track`)."""
 
     def __init__(
         self, config: Config, schedule: Schedule, bound: BoundRecord, n_tracks, seed, writer=None, keep_output=True
@@ -119,11 +121,18 @@ class Recorder:
         self.time_s, self.fix_time_s = output_times(schedule), fix_times(schedule)
         self.window = stats_window(config, schedule)
         self.writer, self.keep_output = writer, keep_output
-        self._stats, self._parts = [], []
+        self.first_track = 0 if writer is None else writer.tracks_done  # > 0 when resuming a part file
+        if self.first_track and keep_output:
+            raise ValueError("a resumed run cannot keep the output of the tracks it does not run")
+        self._parts = []
+        self._stats = [self._reduce(pos_err) for pos_err in writer.stored_pos_err()] if self.first_track else []
+
+    def _reduce(self, pos_err):
+        oc = self.config.output
+        return metrics.track_stats(pos_err, self.time_s, self.window, oc.divergence_m, oc.convergence_window_s)
 
     def add(self, start, out: TrackOutput):
-        oc = self.config.output
-        st = metrics.track_stats(out.pos_err, self.time_s, self.window, oc.divergence_m, oc.convergence_window_s)
+        st = self._reduce(out.pos_err)
         self._stats.append(st)
         if self.writer is not None:
             self.writer.write_chunk(start, out, st)
@@ -163,8 +172,10 @@ def run(
     progs, shared, params = compile_tracks(config, world)
     bound = posterior_bound(shared, params, progs.schedule, world.ground)
     recorder = Recorder(config, progs.schedule, bound, n_tracks, seed, writer, keep_output)
-    chunk_size = config.monte_carlo.chunk_size
+    first, chunk_size = recorder.first_track, config.monte_carlo.chunk_size
     with Progress(n_tracks, progress) as bar:
-        for start, _, out in chunks(progs, shared, params, n_tracks, seed, chunk_size, devices, bar.update):
+        if first:
+            bar.update(first)
+        for start, _, out in chunks(progs, shared, params, n_tracks, seed, chunk_size, devices, bar.update, first):
             recorder.add(start, out)
     return recorder.results()

@@ -113,6 +113,11 @@ def make_schedule(config: Config, truth, terrain_map) -> Schedule:
         )
     n_outputs = truth.f_b.shape[0] // (imu_per_epoch * epochs_per_output)
     outputs_per_block = block_epochs // epochs_per_output
+    if config.aiding.tercom and n_outputs < outputs_per_block:
+        raise ConfigError(
+            f"{src}: scenario.duration_s = {config.scenario.duration_s:g}: shorter than one TERCOM fix interval "
+            f"({block_epochs * dt_epoch:g} s: tercom.fix_interval_samples = {config.tercom.fix_interval_samples})"
+        )
     epoch = EpochShape(
         dt_imu=dt_imu,
         imu_per_epoch=imu_per_epoch,

@@ -12,7 +12,15 @@ Per track and filter epoch: integrate the IMU compensated with `est.accel_bias`,
 `Linearized` measurement (residual, H, R) at an estimate, for `error_update`.
 """
 
-from tanjax.filter._config import MAX_GATE_ROWS, FilterConfig, FilterParams, filter_params, gate_thresholds
+from tanjax.filter._config import (
+    MAX_GATE_ROWS,
+    FilterConfig,
+    FilterParams,
+    NoiseModel,
+    filter_params,
+    gate_thresholds,
+    noise_model,
+)
 from tanjax.filter._measurements import (
     PositionFix,
     baro_model,
@@ -37,6 +45,7 @@ __all__ = [
     "Estimate",
     "FilterConfig",
     "FilterParams",
+    "NoiseModel",
     "Linearized",
     "PositionFix",
     "ProcessNoise",
@@ -48,6 +57,7 @@ __all__ = [
     "error_update",
     "feedback",
     "filter_params",
+    "noise_model",
     "gate_thresholds",
     "init_estimate",
     "nonholonomic_model",

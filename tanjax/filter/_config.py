@@ -31,10 +31,12 @@ class FilterConfig:
     """
 
     rate_hz: float = field(default=1.0, metadata={"min": 0.1, "max": 10.0, "doc": "filter epochs per second"})
-    init_pos_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial north/east error 1-sigma"})
-    init_alt_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "doc": "initial down error 1-sigma"})
+    init_pos_sigma_m: float = field(
+        default=5.0, metadata={"min": 0.0, "max": 1e5, "doc": "initial north/east error 1-sigma"}
+    )
+    init_alt_sigma_m: float = field(default=5.0, metadata={"min": 0.0, "max": 1e4, "doc": "initial down error 1-sigma"})
     init_vel_sigma_mps: float = field(
-        default=0.1, metadata={"min": 0.0, "doc": "initial velocity error 1-sigma per axis"}
+        default=0.1, metadata={"min": 0.0, "max": 1e3, "doc": "initial velocity error 1-sigma per axis"}
     )
     init_att_sigma_deg: float = field(
         default=0.05, metadata={"min": 0.0, "max": 10.0, "doc": "initial tilt error 1-sigma (north, east axes)"}
@@ -52,9 +54,12 @@ class FilterConfig:
         default=0.9999, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square innovation gate (1: no gate)"}
     )
     nonholonomic_sigma_mps: float = field(
-        default=0.1, metadata={"min": 1e-6, "doc": "zero lateral / vertical body velocity pseudo-measurement"}
+        default=0.1,
+        metadata={"min": 1e-6, "max": 100.0, "doc": "zero lateral / vertical body velocity pseudo-measurement"},
     )
-    odometer_sigma_mps: float = field(default=0.0, metadata={"min": 0.0, "doc": "odometer noise (0: the sensor's)"})
+    odometer_sigma_mps: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 100.0, "doc": "odometer noise (0: the sensor's)"}
+    )
     baro_vertical_only: bool = field(
         default=False,
         metadata={
@@ -66,14 +71,27 @@ class FilterConfig:
         },
     )
     baro_sigma_m: float = field(
-        default=0.0, metadata={"min": 0.0, "doc": "baro measurement sigma (0: all baro errors of the sensor model)"}
+        default=0.0,
+        metadata={"min": 0.0, "max": 1e3, "doc": "baro measurement sigma (0: all baro errors of the sensor model)"},
     )
-    pseudorange_sigma_m: float = field(default=0.0, metadata={"min": 0.0, "doc": "pseudorange sigma (0: the sensor's)"})
-    vrw_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the accelerometer white-noise PSD"})
-    arw_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the gyro white-noise PSD"})
-    accel_bias_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the accel bias driving PSD"})
-    gyro_bias_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the gyro bias driving PSD"})
-    clock_psd_factor: float = field(default=1.0, metadata={"min": 0.0, "doc": "scales the receiver clock PSDs"})
+    pseudorange_sigma_m: float = field(
+        default=0.0, metadata={"min": 0.0, "max": 1e4, "doc": "pseudorange sigma (0: the sensor's)"}
+    )
+    vrw_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the accelerometer white-noise PSD"}
+    )
+    arw_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the gyro white-noise PSD"}
+    )
+    accel_bias_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the accel bias driving PSD"}
+    )
+    gyro_bias_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the gyro bias driving PSD"}
+    )
+    clock_psd_factor: float = field(
+        default=1.0, metadata={"min": 0.0, "max": 1e6, "doc": "scales the receiver clock PSDs"}
+    )
 
     def __post_init__(self):
         models = FilterConfig.__dataclass_fields__["bias_model"].metadata["choices"]
@@ -107,15 +125,59 @@ def gate_thresholds(probability):
     return jnp.asarray(t if probability < 1.0 else np.full(m.shape, np.inf))
 
 
-def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw):
+def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw, sensor):
     """(initial sigma, tau, driving PSD) of one IMU bias state from the sensor model:
-    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau)."""
+    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau); `sensor`
+    ("accel" / "gyro") names the config keys in the error."""
     sigma = math.hypot(turn_on, gm_sigma)
     if (model == "gauss_markov" or gm_sigma > 0) and not gm_tau > 0:
-        raise ValueError(f"IMU Gauss-Markov time constant {gm_tau!r} s: the filter needs tau > 0")
+        why = "filter.bias_model = 'gauss_markov'" if model == "gauss_markov" else f"a {sensor} Gauss-Markov sigma > 0"
+        raise ValueError(f"imu.{sensor}_gm_tau_s = {gm_tau:g}: with {why} the filter needs a time constant > 0")
     if model == "gauss_markov":
         return sigma, gm_tau, 2.0 * sigma**2 / gm_tau + rrw**2
     return sigma, math.inf, (2.0 * gm_sigma**2 / gm_tau if gm_sigma > 0 else 0.0) + rrw**2
+
+
+class NoiseModel(NamedTuple):
+    """The filter's noise model from the sensor models, in Python floats (checked)."""
+
+    accel_bias: tuple  # (initial sigma, tau, driving PSD)
+    gyro_bias: tuple
+    baro: tuple  # (sigma, scale-factor sigma)
+    odometer: tuple  # (sigma, scale-factor sigma)
+    pseudorange_sigma: float
+
+
+def noise_model(cfg: FilterConfig, imu, baro, odo, gps) -> NoiseModel:
+    """The bias states' and measurements' noise the filter takes from the sensor models
+    and [filter] (see `filter_params`); pure Python, so configs are checked with it before
+    anything runs. Raises ValueError, naming the config keys, where a time constant the
+    filter divides by is 0 or a measurement it uses would have no noise."""
+    accel = _bias_state(cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "accel")
+    gyro = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "gyro")
+    if not gps.clock_drift_tau > 0:
+        raise ValueError(f"gps.clock_drift_tau_s = {gps.clock_drift_tau:g}: the filter's clock model needs tau > 0")
+    if cfg.baro_sigma_m > 0:
+        baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
+    else:
+        baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
+        baro_scale = baro.scale_factor_sigma
+    if cfg.odometer_sigma_mps > 0:
+        odo_sigma, odo_scale = cfg.odometer_sigma_mps, 0.0
+    else:
+        odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
+    pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
+    for key, value, sensor in (
+        ("odometer_sigma_mps", odo_sigma, "odometer.noise_sigma_m_per_s"),
+        ("baro_sigma_m", baro_sigma, "baro.*_sigma_m"),
+        ("pseudorange_sigma_m", pr_sigma, "gps.noise_sigma_m and gps.range_error_sigma_m"),
+    ):
+        if not value > 0:
+            raise ValueError(
+                f"filter.{key} = {getattr(cfg, key):g}: the sensor model has no noise ({sensor} = 0), "
+                f"so the filter needs filter.{key} > 0"
+            )
+    return NoiseModel(accel, gyro, (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma)
 
 
 def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
@@ -131,12 +193,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     averages them down and becomes overconfident in the aided components (height with
     baro, position with GPS); with white-only sensors the filter is consistent.
     """
-    a_sig, a_tau, a_psd = _bias_state(
-        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw
-    )
-    g_sig, g_tau, g_psd = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw)
-    if not gps.clock_drift_tau > 0:
-        raise ValueError(f"gps clock drift time constant {gps.clock_drift_tau!r} s: the filter needs tau > 0")
+    m = noise_model(cfg, imu, baro, odo, gps)
+    (a_sig, a_tau, a_psd), (g_sig, g_tau, g_psd) = m.accel_bias, m.gyro_bias
+    (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma = m.baro, m.odometer, m.pseudorange_sigma
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
         [p, p, cfg.init_alt_sigma_m]
@@ -159,23 +218,6 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         clock_bias_psd=f64(gps.clock_phase_psd * cfg.clock_psd_factor),
         clock_drift_psd=f64(2.0 * gps.clock_drift_sigma**2 / gps.clock_drift_tau * cfg.clock_psd_factor),
     )
-    if cfg.baro_sigma_m > 0:
-        baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
-    else:
-        baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
-        baro_scale = baro.scale_factor_sigma
-    if cfg.odometer_sigma_mps > 0:
-        odo_sigma, odo_scale = cfg.odometer_sigma_mps, 0.0
-    else:
-        odo_sigma, odo_scale = odo.noise_sigma, odo.scale_factor_sigma
-    pr_sigma = cfg.pseudorange_sigma_m or math.hypot(gps.noise_sigma, gps.range_error_sigma)
-    for key, value in (
-        ("odometer_sigma_mps", odo_sigma),
-        ("baro_sigma_m", baro_sigma),
-        ("pseudorange_sigma_m", pr_sigma),
-    ):
-        if not value > 0:
-            raise ValueError(f"filter.{key}: the sensor model has no noise, so set a measurement sigma > 0")
     return FilterParams(
         init_sigma=jnp.asarray(init_sigma),
         draw_initial_errors=jnp.asarray(cfg.draw_initial_errors),

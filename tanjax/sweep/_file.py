@@ -2,11 +2,10 @@
 
 import itertools
 import json
-import tomllib
 from pathlib import Path
 from typing import NamedTuple
 
-from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, from_dict, load_config
+from tanjax.config import SECTIONS, Config, ConfigError, apply_overrides, from_dict, load_config, read_toml
 
 MODES = ("grid", "zip")
 _TOP_KEYS = ("base", "mode", "axes", "set")
@@ -62,12 +61,7 @@ def _keys(path, name, table):
 def load_sweep(path) -> Sweep:
     """Read and check a sweep file (its points are validated by `expand`)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    data = read_toml(path)
     for k in data:
         if k not in _TOP_KEYS:
             raise ConfigError(f"{path}: {k}: unknown key (known: {', '.join(_TOP_KEYS)})")
@@ -122,7 +116,7 @@ def expand(sweep: Sweep, overrides=()) -> list[Point]:
         if dotted in sweep.axes:
             raise ConfigError(f"{sweep.path}: --set {item!r}: {dotted} is an axis of the sweep")
     load_config(sweep.base)  # the base on its own: its errors name the base file
-    data = tomllib.loads(sweep.base.read_text(encoding="utf-8"))
+    data = read_toml(sweep.base)
     columns = sweep.axes.values()
     combos = list(itertools.product(*columns) if sweep.mode == "grid" else zip(*columns))
     width = max(3, len(str(len(combos) - 1)))

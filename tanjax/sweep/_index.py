@@ -115,6 +115,8 @@ def read_index(sweep_dir):
             table = list(csv.reader(f))
     except FileNotFoundError:
         raise io.FileFormatError(f"{path}: no sweep index (run `tanjax sweep SWEEP.toml --out {sweep_dir}`)") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise io.FileFormatError(f"{path}: cannot read as a sweep index ({e})") from None
     head = table[0] if table else []
     if head[:1] != ["point"] or "n_tracks" not in head or head[-1:] != ["file"]:
         raise io.FileFormatError(f"{path}: not a sweep index (header {head!r})")

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from tanjax import engine, io, terrain
-from tanjax.config import Config, ConfigError
+from tanjax.config import Config, ConfigError, difference
 from tanjax.sweep._file import Point, expand, load_sweep
 from tanjax.sweep._index import INDEX, POINTS_DIR, file_attrs, index_row, index_table, write_index
 
@@ -26,6 +26,7 @@ class _Prepared(NamedTuple):
     shared: engine.Shared
     params: engine.Params
     ground: object  # the ground the truth drives on (for the bound)
+    truth: object  # for the results file's provenance
 
 
 class _Worlds:
@@ -66,7 +67,7 @@ def _prepare(point: Point, worlds: _Worlds) -> _Prepared:
     world = worlds.world(c)
     schedule = engine.make_schedule(c, world.truth, world.terrain_map)
     shared = engine.shared_inputs(c, world.truth, schedule)
-    return _Prepared(point, schedule, shared, engine.build_params(c, world.terrain_map), world.ground)
+    return _Prepared(point, schedule, shared, engine.build_params(c, world.terrain_map), world.ground, world.truth)
 
 
 def _shape_key(p: _Prepared):
@@ -112,7 +113,9 @@ def _run_batch(batch, size, paths, on_finished):
         recorders, closers = [], []
         for m in batch:
             own = stack.enter_context(contextlib.ExitStack())  # closed when the point is done
-            writer = own.enter_context(io.ResultsWriter(paths[m.point.id], m.point.config, n, seed))
+            writer = own.enter_context(
+                io.ResultsWriter(paths[m.point.id], m.point.config, n, seed, m.params.terrain, m.truth)
+            )
             bound = engine.posterior_bound(m.shared, m.params, m.schedule, m.ground)
             recorders.append(engine.Recorder(m.point.config, m.schedule, bound, n, seed, writer, keep_output=False))
             closers.append(own)
@@ -125,23 +128,6 @@ def _run_batch(batch, size, paths, on_finished):
             on_finished(m.point)
 
 
-def _keyed_lines(text):
-    """Config TOML text as "section.key = value" lines."""
-    section, lines = "", []
-    for line in text.splitlines():
-        if line.startswith("["):
-            section = line.strip("[]")
-        elif line.strip():
-            lines.append(f"{section}.{line}")
-    return lines
-
-
-def _difference(stored, new):
-    a, b = _keyed_lines(stored), _keyed_lines(new)
-    only = lambda x, y: "; ".join(line for line in x if line not in y) or "-"
-    return f"stored: {only(a, b)}; this sweep: {only(b, a)}"
-
-
 def _is_finished(path, point: Point):
     """Whether the point's results file exists; a file of a different run is an error."""
     if not path.exists():
@@ -152,7 +138,7 @@ def _is_finished(path, point: Point):
     mc = point.config.monte_carlo
     if text != point.config.text or seed != mc.seed or n != mc.n_tracks:
         what = (
-            _difference(text, point.config.text)
+            difference(text, point.config.text, "this sweep")
             if text != point.config.text
             else (f"stored: seed {seed}, n_tracks {n}; this sweep: seed {mc.seed}, n_tracks {mc.n_tracks}")
         )
