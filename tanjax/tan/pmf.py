@@ -93,9 +93,13 @@ class PmfConfig:
     )
     span_floor_m: float = field(
         default=120.0,
-        metadata={"min": 1.0, "doc": "least half-span (m): a converged filter still searches its neighbourhood"},
+        metadata={
+            "min": 1.0,
+            "max": 1e5,
+            "doc": "least half-span (m): a converged filter still searches its neighbourhood",
+        },
     )
-    span_cap_m: float = field(default=5000.0, metadata={"min": 1.0, "doc": "greatest half-span (m)"})
+    span_cap_m: float = field(default=5000.0, metadata={"min": 1.0, "max": 1e6, "doc": "greatest half-span (m)"})
     resize_ratio: float = field(
         default=1.5, metadata={"min": 1.0, "max": 10.0, "doc": "keep the spacing while within this factor"}
     )
@@ -105,16 +109,19 @@ class PmfConfig:
     blur: str = field(default="direct", metadata={"choices": BLURS, "doc": "prediction convolution"})
     kernel_radius: int = field(default=4, metadata={"min": 1, "max": 64, "doc": "direct blur half-width, cells"})
     interpolation: str = field(default="bilinear", metadata={"choices": INTERPOLATIONS, "doc": "map sampling"})
-    map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "doc": "map height error 1-sigma"})
+    map_height_sigma_m: float = field(
+        default=3.0, metadata={"min": 0.0, "max": 1000.0, "doc": "map height error 1-sigma"}
+    )
     bias_sigma_m: float = field(
-        default=30.0, metadata={"min": 0.0, "doc": "prior 1-sigma of the baro bias (terrain minus map)"}
+        default=30.0, metadata={"min": 0.0, "max": 1000.0, "doc": "prior 1-sigma of the baro bias (terrain minus map)"}
     )
     unimodal_tv: float = field(
         default=0.2,
         metadata={"min": 0.0, "max": 1.0, "doc": "hand over only if TV(p, its Gaussian) <= this"},
     )
     max_fix_sigma_m: float = field(
-        default=1000.0, metadata={"min": 1e-3, "doc": "hand over only if every gain direction has sigma < this"}
+        default=1000.0,
+        metadata={"min": 1e-3, "max": 1e5, "doc": "hand over only if every gain direction has sigma < this"},
     )
 
     def __post_init__(self):

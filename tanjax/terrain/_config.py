@@ -80,7 +80,9 @@ class TerrainConfig:
     map_error_correlation_m: float = field(
         default=1000.0, metadata={"min": 1.0, "max": 1e6, "doc": "correlation length of that part, exp(-r / L)"}
     )
-    map_error_seed: int = field(default=0, metadata={"min": 0, "doc": "seed of the map error (one map per run)"})
+    map_error_seed: int = field(
+        default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "seed of the map error (one map per run)"}
+    )
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
