@@ -298,10 +298,10 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
             est, _ = filt.update_pseudoranges(est, meas, p.filter, m_gps)
         if s.tercom:
             # Keep the stored profile consistent with the corrected INS, then sample the
-            # terrain height under the vehicle: the baro reading, its first-order lag
-            # removed (it reads h - tau dh/dt = h + tau v_D), minus the sensor height.
+            # terrain height under the vehicle: the baro reading, its lag and estimated
+            # error removed (`filt.baro_altitude`), minus the sensor height.
             profile = tan.profile_shift(profile, est.nav.lat - lat_prior, est.nav.lon - lon_prior)
-            ground = h_baro - p.baro.delay_tau * est.nav.v_ned[2] - p.sensor_height_m
+            ground = filt.baro_altitude(est, h_baro) - p.sensor_height_m
             pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, ground)
             profile = jax.tree.map(lambda a, b: jnp.where(m_sample, a, b), pushed, profile)
         return TrackState(est, (imu_err, baro, odo, gps), profile), None
@@ -344,11 +344,13 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
         return state, BlockOutput(out, jnp.zeros((), bool), jnp.full(2, jnp.nan), jnp.zeros(_N_CHECKS, bool))
     est, sens, profile = state
     lat, lon, h = (a[-1, -1] for a in epoch_xs[2:5])
-    fix = tan.tercom_fix(p.terrain, profile, tercom_params, est.P[:2, :2])
+    ne = jnp.array([0, 1, 3, 4])  # position and velocity N/E: the fix's misregistration
+    sample_dt = s.epochs_per_sample * s.dt_epoch
+    fix = tan.tercom_fix(p.terrain, profile, tercom_params, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
     lat_prior, lon_prior = est.nav.lat, est.nav.lon
     if tercom_params.height_fix:  # N/E/D fix: the vertical channel from the map
         enabled = fix_mask & fix.accepted & fix.height_accepted
-        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + p.sensor_height_m)
+        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + p.sensor_height_m, fix.H_vel)
         est, info = filt.update_position_fix(est, fix3, p.filter, enabled)
     else:
         est, info = filt.update_position_fix(est, fix, p.filter, fix_mask & fix.accepted)

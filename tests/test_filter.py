@@ -1,4 +1,4 @@
-"""The 17-state error-state filter: error model, discretisation, updates, conventions.
+"""The error-state filter (17 states and the barometer error): error model, discretisation, updates, conventions.
 
 Closed-loop Monte Carlo statistics (NEES, aiding gains, bias convergence, a 1 h run) are
 in test_filter_consistency.py.
@@ -20,6 +20,7 @@ IMU = sensors.imu_grade("paper_low")
 BARO = sensors.BaroConfig().params()
 ODO = sensors.OdometerConfig().params()
 GPS = sensors.GpsConfig().params()
+N = filt.N_STATES  # 17 paper states and the barometer error
 
 
 def params(**cfg):
@@ -37,9 +38,12 @@ def moving_estimate(seed, P=None):
         jnp.asarray(np.asarray(dcm_from_euler(0.05, -0.03, 2.2))),
     )
     if P is None:
-        a = np.random.default_rng(seed).normal(size=(17, 17)) * 0.3
-        P = jnp.asarray(a @ a.T + 0.05 * np.eye(17))
-    return filt.Estimate(nav, jnp.array([1e-3, -2e-3, 5e-4]), jnp.array([1e-6, 2e-6, -3e-6]), jnp.array([35.0, 0.4]), P)
+        a = np.random.default_rng(seed).normal(size=(N, N)) * 0.3
+        P = jnp.asarray(a @ a.T + 0.05 * np.eye(N))
+    baro = filt.BaroEstimate(jnp.asarray(-0.7), jnp.asarray(2.5), jnp.asarray(349.2))
+    return filt.Estimate(
+        nav, jnp.array([1e-3, -2e-3, 5e-4]), jnp.array([1e-6, 2e-6, -3e-6]), jnp.array([35.0, 0.4]), P, baro
+    )
 
 
 # --- the error model against the nonlinear INS -------------------------------------------
@@ -96,7 +100,7 @@ def test_linear_error_model_matches_two_strapdown_runs():
             x = phi @ x
             return x, x[:9]
 
-        x0 = jnp.concatenate([e0, jnp.zeros(2)])
+        x0 = jnp.concatenate([e0, jnp.zeros(N - 15)])
         _, linear = jax.lax.scan(_step, x0, phis)
         return nonlinear, jnp.concatenate([x0[None, :9], linear])
 
@@ -114,7 +118,7 @@ def test_linear_error_model_matches_two_strapdown_runs():
 def test_clock_and_bias_blocks_match_exact_discretisation():
     """Phi and Q_d of the clock block against the sensor model's exact discretisation
     (`sensors.clock_transition`, an independent closed form), and a Gauss-Markov bias
-    over one 1 s epoch against exp(-dt/tau). The second-order series is exact to
+    (and the barometer error) over one 1 s epoch against exp(-dt/tau). The second-order series is exact to
     O((dt/tau)^2) in Phi and O(dt/tau) in the q_d dt^3 part of Q11: tolerances 1e-5 and
     2 dt/tau_c = 2e-3 relative."""
     cfg_gm = filt.FilterConfig(bias_model="gauss_markov")
@@ -123,8 +127,13 @@ def test_clock_and_bias_blocks_match_exact_discretisation():
     nav = moving_estimate(0).nav
     phi, q = jax.jit(filt.transition)(nav, jnp.array([0.1, 0.2, -9.8]), jnp.array([0.0, 0.0, 0.1]), 1.0, p.noise)
     phi_c, q_c = sensors.clock_transition(GPS, 1.0)
-    np.testing.assert_allclose(phi[15:, 15:], phi_c, rtol=1e-5)
-    np.testing.assert_allclose(q[15:, 15:], q_c, rtol=1e-3)
+    np.testing.assert_allclose(phi[15:17, 15:17], phi_c, rtol=1e-5)
+    np.testing.assert_allclose(q[15:17, 15:17], q_c, rtol=1e-3)
+    # the barometer error as the sensor's Gauss-Markov process (tau 500 s, sigma^2 = bias^2
+    # + atmosphere^2), plus the scale factor's (sf v_D)^2 dt at v_D = 0.8 m/s
+    b = np.exp(-1.0 / 500.0)
+    np.testing.assert_allclose(phi[17, 17], b, rtol=1e-6)
+    np.testing.assert_allclose(q[17, 17], 26.0 * (1 - b**2) + (0.01 * 0.8) ** 2, rtol=1e-4)
     a = np.exp(-1.0 / 100.0)
     np.testing.assert_allclose(np.diag(phi[9:12, 9:12]), a, rtol=1e-6)
     # Q_bb of a Gauss-Markov bias: sigma^2 (1 - a^2).
@@ -154,12 +163,40 @@ def test_predict_propagates_estimates_and_keeps_P_symmetric():
         assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(out.nav), jax.tree.leaves(est.nav)))
 
 
+def test_predicted_baro_lag_is_the_sensor_lag():
+    """predict's lag estimate is the barometer model's own discrete lag (`baro_measure`)
+    when the INS height is the true height: a terrain-following climb and descent (+-6 m/s,
+    changing within a second) read through tau = 1 s, the filter's lag equal to the
+    sensor's to round-off (1e-12 m on errors of metres), and the reading minus lag and
+    bias estimate (`baro_altitude`) is the true height plus the sensor's other errors."""
+    t = np.arange(1.0, 61.0)
+    h = 350.0 + 30.0 * np.sin(0.2 * t) + 8.0 * np.sin(1.3 * t)
+    baro = BARO._replace(bias_sigma=0.0, scale_factor_sigma=0.0, atmospheric_sigma=0.0, noise_sigma=0.0)
+    p = filt.filter_params(filt.FilterConfig(), IMU, BARO, ODO, GPS)  # the lag of BARO, tau = 1 s
+    est = moving_estimate(9)
+    nav0 = est.nav._replace(h=jnp.asarray(h[0]))
+    est = est._replace(nav=nav0, baro=filt.BaroEstimate(jnp.asarray(0.0), jnp.asarray(0.0), nav0.h))
+    state = sensors.init_baro(jax.random.PRNGKey(0), baro)
+    state, _ = sensors.baro_measure(state, baro, jnp.zeros(2), h[0], 1.0)  # the sensor starts settled at h[0]
+    f, w = jnp.array([0.0, 0.0, -9.8]), jnp.zeros(3)
+    step = jax.jit(lambda e, hk: filt.predict(e._replace(nav=e.nav._replace(h=hk)), f, w, 1.0, p))
+    lags, sensor = [], []
+    for hk in h[1:]:
+        est = step(est, jnp.asarray(hk))
+        state, reading = sensors.baro_measure(state, baro, jnp.zeros(2), hk, 1.0)
+        lags.append(float(est.baro.lag))
+        sensor.append(float(reading - hk))
+        np.testing.assert_allclose(filt.baro_altitude(est, reading), hk, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(lags, sensor, rtol=0, atol=1e-12)
+    assert np.abs(sensor).max() > 5.0  # the lag error the steady-state form gets wrong is metres
+
+
 # --- measurement models ------------------------------------------------------------------
 
 
 def _with_error(est, e):
     """The estimate whose error state is e (feedback removes -e, i.e. adds e)."""
-    return filt.feedback(est, -e, est.P)
+    return filt.feedback(est, -e, est.P, params())
 
 
 @pytest.mark.parametrize("name", ["odometer", "nonholonomic", "baro", "fix_ne", "fix_ned", "pseudoranges"])
@@ -186,7 +223,7 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
         "pseudoranges": lambda e: meas_models._pseudoranges(e, gps_meas, p),
     }[name]
     H = np.asarray(jax.jit(lambda e: model(e).H)(est))
-    J = np.asarray(jax.jit(jax.jacfwd(lambda e: model(_with_error(est, e)).residual))(jnp.zeros(17)))
+    J = np.asarray(jax.jit(jax.jacfwd(lambda e: model(_with_error(est, e)).residual))(jnp.zeros(N)))
     np.testing.assert_allclose(H, J, rtol=0, atol=1e-5 * np.abs(J).max())
     assert np.abs(J).max() > 0.5
 
@@ -221,10 +258,12 @@ def test_initial_errors_and_feedback_conventions():
     err = np.asarray(errors(est.nav))
     # 4000 draws: the sample sigma is within 4 sigma of the 1/sqrt(2n) = 1.1 % sampling error.
     np.testing.assert_allclose(err.std(0), np.asarray(p.init_sigma[:9]), rtol=0.045)
-    np.testing.assert_allclose(np.asarray(est.P[0]), np.diag(np.asarray(p.init_sigma) ** 2), rtol=0)
+    P0 = np.diag(np.asarray(p.init_sigma) ** 2)
+    P0[17, 17] += (BARO.scale_factor_sigma * float(est.nav.h[0])) ** 2  # the scale factor at the start height
+    np.testing.assert_allclose(np.asarray(est.P[0]), P0, rtol=1e-15)
     # Feedback with the drawn error gives back the truth.
     first = jax.tree.map(lambda a: a[0], est)
-    back = jax.jit(filt.feedback)(first, jnp.concatenate([jnp.asarray(err[0]), jnp.zeros(8)]), first.P).nav
+    back = jax.jit(filt.feedback)(first, jnp.concatenate([jnp.asarray(err[0]), jnp.zeros(N - 9)]), first.P, p).nav
     # Velocity and attitude come back to round-off; position to the second-order terms
     # of the first-order geodetic offsets, (5 m)^2 / R = 4e-6 m.
     back_err = np.asarray(errors(back))
@@ -249,11 +288,11 @@ def test_update_matches_numpy_reference_and_masks_rows(full_R):
     """The sequential Joseph update with feedback equals the textbook batch update
     (P+ = (I - K H) P, the same for the optimal gain), for a full R (whitened by its
     Cholesky factor) and for independent rows (R a vector); masked rows, filled with
-    garbage, give the update of the other rows alone. Tolerance 1e-9 relative (a 17-state
+    garbage, give the update of the other rows alone. Tolerance 1e-9 relative (an 18-state
     solve at condition ~1e3)."""
     est = moving_estimate(6)
     rng = np.random.default_rng(6)
-    H = jnp.asarray(rng.normal(size=(5, 17)))
+    H = jnp.asarray(rng.normal(size=(5, N)))
     b = rng.normal(size=(5, 5))
     R = jnp.asarray(b @ b.T + np.eye(5) if full_R else np.diag(np.arange(1.0, 6.0)))
     r = jnp.asarray(rng.normal(size=5))
@@ -268,7 +307,7 @@ def test_update_matches_numpy_reference_and_masks_rows(full_R):
     dx, P_ref, nis = _reference_update(est.P, r[keep], H[keep], R[np.ix_(keep, keep)])
     np.testing.assert_allclose(out.P, P_ref, rtol=1e-9, atol=1e-9 * np.abs(P_ref).max())
     assert np.array_equal(np.asarray(out.P), np.asarray(out.P).T)
-    ref = jax.jit(filt.feedback)(est, jnp.asarray(dx), est.P)
+    ref = jax.jit(filt.feedback)(est, jnp.asarray(dx), est.P, p)
     for a, b_ in zip(jax.tree.leaves(out._replace(P=est.P)), jax.tree.leaves(ref)):
         np.testing.assert_allclose(a, b_, rtol=1e-9, atol=1e-12)
     assert bool(info.accepted)
@@ -285,8 +324,8 @@ def test_gate_and_enabled_mask():
     """A disabled update or one outside the chi-square gate returns the estimate bit for
     bit; the gate threshold is the chi2 quantile for the number of valid rows; a NaN
     measurement is rejected without touching the estimate."""
-    est = moving_estimate(7, P=jnp.eye(17))
-    H = jnp.zeros((2, 17)).at[0, 0].set(1.0).at[1, 1].set(1.0)
+    est = moving_estimate(7, P=jnp.eye(N))
+    H = jnp.zeros((2, N)).at[0, 0].set(1.0).at[1, 1].set(1.0)
     R = jnp.eye(2)  # S = 2 I: NIS = |r|^2 / 2
     p = params(gate_probability=0.99)
     limit = chi2.ppf(0.99, 2)
@@ -344,14 +383,26 @@ def test_filter_params_follow_the_sensor_models():
     deg = np.pi / 180
     np.testing.assert_allclose(p.init_sigma[6:9], [0.2 * deg, 0.2 * deg, 0.5 * deg])
     np.testing.assert_allclose(p.init_sigma[9], np.hypot(imu.accel_bias, imu.accel_gm_sigma))
-    np.testing.assert_allclose(p.init_sigma[15:], [gps.clock_bias_sigma, gps.clock_drift_sigma])
+    np.testing.assert_allclose(p.init_sigma[15:17], [gps.clock_bias_sigma, gps.clock_drift_sigma])
     np.testing.assert_allclose(p.noise.vrw_psd, imu.vrw**2)
     np.testing.assert_allclose(p.noise.arw_psd, imu.arw**2)
     # random_walk: a random constant driven by the Gauss-Markov drive 2 sigma^2 / tau.
     assert np.isinf(p.noise.accel_bias_tau).all()
     np.testing.assert_allclose(p.noise.gyro_bias_psd, 2 * imu.gyro_gm_sigma**2 / imu.gyro_gm_tau)
     np.testing.assert_allclose(p.noise.clock_drift_psd, 2 * gps.clock_drift_sigma**2 / gps.clock_drift_tau)
-    np.testing.assert_allclose(p.baro_sigma, np.sqrt(0.5**2 + 5.0**2 + 1.0**2))
+    # the barometer error state: bias + atmosphere, driven by the atmospheric Gauss-Markov
+    # drive and the scale factor's sf^2 v_D^2 dt; R is the white noise alone
+    np.testing.assert_allclose(p.init_sigma[17], np.hypot(5.0, 1.0))
+    np.testing.assert_allclose(p.noise.baro_bias_psd, 2 * 1.0**2 / 500.0)
+    assert np.isinf(p.noise.baro_bias_tau) and float(p.baro_scale_sigma) == 0.0
+    np.testing.assert_allclose(p.noise.baro_scale_var, 0.01**2 / 1.0)
+    np.testing.assert_allclose(p.baro_sigma, 0.5)
+    # the paper's 17-state form: no state (zero variance and drive), the errors as white noise
+    paper = filt.filter_params(filt.FilterConfig(baro_bias_state=False), imu, BARO, ODO, gps)
+    assert float(paper.init_sigma[17]) == 0.0 and float(paper.noise.baro_bias_psd) == 0.0
+    assert float(paper.noise.baro_scale_var) == 0.0 and float(paper.baro_state_scale_sigma) == 0.0
+    np.testing.assert_allclose(paper.baro_sigma, np.sqrt(0.5**2 + 5.0**2 + 1.0**2))
+    np.testing.assert_allclose(paper.baro_scale_sigma, 0.01)
     np.testing.assert_allclose(p.pseudorange_sigma, np.hypot(gps.noise_sigma, gps.range_error_sigma))
     over = filt.filter_params(
         filt.FilterConfig(baro_sigma_m=2.0, odometer_sigma_mps=0.3, vrw_psd_factor=4.0), imu, BARO, ODO, gps
@@ -364,7 +415,8 @@ def test_filter_params_follow_the_sensor_models():
 
 def test_baro_vertical_only_masks_the_gain_and_keeps_joseph_exact():
     """With filter.baro_vertical_only the baro update corrects the down position and
-    velocity alone, and P+ is the Joseph covariance of that suboptimal gain (NumPy)."""
+    velocity and the baro error alone, and P+ is the Joseph covariance of that suboptimal
+    gain (NumPy)."""
     p = params(baro_vertical_only=True)
     est = moving_estimate(3)
     h_baro = est.nav.h + 7.0  # a 7 m disagreement, far inside the gate
@@ -373,8 +425,8 @@ def test_baro_vertical_only_masks_the_gain_and_keeps_joseph_exact():
     lin = meas_models._baro(est, h_baro, p)
     P, H, R = np.asarray(est.P), np.asarray(lin.H), float(lin.R[0])
     K = P @ H.T / (H @ P @ H.T + R)
-    K[~np.isin(np.arange(17), (2, 5))] = 0.0
-    A = np.eye(17) - K @ H
+    K[~np.isin(np.arange(N), (2, 5, 17))] = 0.0
+    A = np.eye(N) - K @ H
     np.testing.assert_allclose(new.P, A @ P @ A.T + R * K @ K.T, rtol=1e-10, atol=1e-12)
     # horizontal position, attitude, biases and clock are untouched; height moved
     assert new.nav.lat == est.nav.lat and new.nav.lon == est.nav.lon

@@ -1,10 +1,12 @@
-"""17-state error-state Kalman filter integrated with the strapdown INS (paper section 5).
+"""Error-state Kalman filter integrated with the strapdown INS (paper section 5): the paper's
+17 states and a barometer error state (`baro_bias_state`; off, the paper's 17-state form).
 
 Error state (estimate minus truth): position NED (m) 0:3, velocity NED (m/s) 3:6,
 attitude error phi (rad, C^_bn = exp([phi x]) C_bn) 6:9, accelerometer bias 9:12, gyro
-drift 12:15, receiver clock bias (m) 15, clock drift (m/s) 16. Closed loop: every update
-feeds its error estimate back into the INS, the bias and the clock estimates and resets
-the error state, so an `Estimate` carries only the corrected states and P.
+drift 12:15, receiver clock bias (m) 15, clock drift (m/s) 16, barometer error (m) 17.
+Closed loop: every update feeds its error estimate back into the INS, the bias, clock and
+barometer estimates and resets the error state, so an `Estimate` carries only the corrected
+states and P.
 
 Per track and filter epoch: integrate the IMU compensated with `est.accel_bias`,
 `est.gyro_bias`, then `predict`, then any of the `update_*` functions, each with an
@@ -14,6 +16,7 @@ Per track and filter epoch: integrate the IMU compensated with `est.accel_bias`,
 from tanjax.filter._config import MAX_GATE_ROWS, FilterConfig, FilterParams, filter_params, gate_thresholds
 from tanjax.filter._measurements import (
     PositionFix,
+    baro_altitude,
     update_baro,
     update_nonholonomic,
     update_odometer,
@@ -22,11 +25,12 @@ from tanjax.filter._measurements import (
 )
 from tanjax.filter._model import N_STATES, ProcessNoise, discretize, error_dynamics, transition
 from tanjax.filter._predict import predict
-from tanjax.filter._state import Estimate, correct_nav, feedback, init_estimate
+from tanjax.filter._state import BaroEstimate, Estimate, correct_nav, feedback, init_estimate
 from tanjax.filter._update import Linearized, UpdateInfo, error_update
 
 __all__ = [
     "MAX_GATE_ROWS",
+    "BaroEstimate",
     "N_STATES",
     "Estimate",
     "FilterConfig",
@@ -35,6 +39,7 @@ __all__ = [
     "PositionFix",
     "ProcessNoise",
     "UpdateInfo",
+    "baro_altitude",
     "correct_nav",
     "discretize",
     "error_dynamics",

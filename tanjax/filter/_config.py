@@ -58,11 +58,21 @@ class FilterConfig:
     baro_vertical_only: bool = field(
         default=False,
         metadata={
-            "doc": "the barometer corrects only the vertical channel (down position and velocity). "
+            "doc": "the barometer corrects only the vertical channel (down position and velocity, "
+            "and the barometer error state). "
             "Its bias, scale-factor and atmospheric errors are slow; taken as white noise "
             "they make the full update overconfident in the tilt and horizontal velocity "
             "it observes through the vertical channel, but that information is real, and "
             "the full update converges more TERCOM tracks (see the Table 2 notes)"
+        },
+    )
+    baro_bias_state: bool = field(
+        default=True,
+        metadata={
+            "doc": "the barometer's bias, atmospheric and scale-factor errors as one error "
+            "state (random constant + the atmospheric Gauss-Markov drive, as bias_model says), "
+            "observable through TERCOM's map heights; false: the paper's 17-state filter, "
+            "which takes them as white noise"
         },
     )
     baro_sigma_m: float = field(
@@ -86,7 +96,7 @@ class FilterConfig:
 class FilterParams(NamedTuple):
     """SI parameters of the filter (a pytree of arrays, shared by all tracks)."""
 
-    init_sigma: jax.Array  # [17] initial 1-sigma of the error state
+    init_sigma: jax.Array  # [18] initial 1-sigma of the error state
     draw_initial_errors: jax.Array  # () bool
     noise: ProcessNoise
     odometer_sigma: jax.Array  # () m/s, white noise
@@ -94,8 +104,9 @@ class FilterParams(NamedTuple):
     nonholonomic_sigma: jax.Array  # () m/s
     baro_sigma: jax.Array  # () m, height-independent part of the baro error
     baro_scale_sigma: jax.Array  # () -, baro scale-factor error (R grows with (sigma h)^2)
-    baro_delay_tau: jax.Array  # () s, baro lag: the sensor reads h + tau v_D
-    baro_gain_mask: jax.Array  # [17] bool, states the baro update may correct
+    baro_state_scale_sigma: jax.Array  # () -, scale factor in the baro error state (0: none)
+    baro_delay_tau: jax.Array  # () s, baro first-order lag time constant
+    baro_gain_mask: jax.Array  # [18] bool, states the baro update may correct
     pseudorange_sigma: jax.Array  # () m
     gate_threshold: jax.Array  # [MAX_GATE_ROWS + 1] chi2 quantile per number of rows
 
@@ -123,13 +134,15 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     BaroParams, OdometerParams, GpsParams of `tanjax.sensors`).
 
     Measurement noise: the odometer's white noise and scale factor (R = sigma^2 +
-    (sigma_s v)^2); the barometer's white noise, bias and atmospheric error added in
-    variance, its scale factor as (sigma_sf h)^2, its device lag as a deterministic
-    tau_dy v_D in the predicted reading; the pseudorange code noise and lumped range error
-    added in variance. The time-correlated parts (baro bias and atmosphere, odometer scale
-    factor, lumped range errors) are treated as white at the filter rate, so a long run
-    averages them down and becomes overconfident in the aided components (height with
-    baro, position with GPS); with white-only sensors the filter is consistent.
+    (sigma_s v)^2); the barometer's white noise, its device lag in the predicted reading
+    (`BaroEstimate`), and its bias, atmospheric and scale-factor errors either as error
+    state 17 (`baro_bias_state`: P0 = bias^2 + atm^2 + (sf h0)^2, driven by the atmospheric
+    Gauss-Markov noise and by sf^2 v_D^2 dt per epoch) or, in the paper's 17-state form, as
+    white noise (bias and atmosphere added in variance, (sigma_sf h)^2); the pseudorange
+    code noise and lumped range error added in variance. The time-correlated parts taken
+    as white (odometer scale factor, lumped range errors, and the baro errors without
+    the state) are averaged down by a long run, which becomes overconfident in the aided
+    components; with white-only sensors the filter is consistent.
     """
     a_sig, a_tau, a_psd = _bias_state(
         cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw
@@ -137,6 +150,13 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     g_sig, g_tau, g_psd = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw)
     if not gps.clock_drift_tau > 0:
         raise ValueError(f"gps clock drift time constant {gps.clock_drift_tau!r} s: the filter needs tau > 0")
+    if cfg.baro_bias_state:
+        b_sig, b_tau, b_psd = _bias_state(
+            cfg.bias_model, baro.bias_sigma, baro.atmospheric_sigma, baro.atmospheric_tau, 0.0
+        )
+        state_scale = baro.scale_factor_sigma
+    else:  # the paper's 17-state form: state 17 never moves
+        b_sig, b_tau, b_psd, state_scale = 0.0, math.inf, 0.0, 0.0
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
         [p, p, cfg.init_alt_sigma_m]
@@ -144,7 +164,7 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         + [t, t, hd]
         + [a_sig] * 3
         + [g_sig] * 3
-        + [gps.clock_bias_sigma, gps.clock_drift_sigma]
+        + [gps.clock_bias_sigma, gps.clock_drift_sigma, b_sig]
     )
     three = lambda x: jnp.full(3, x, dtype=jnp.float64)
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
@@ -158,9 +178,14 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         clock_drift_tau=f64(gps.clock_drift_tau),
         clock_bias_psd=f64(gps.clock_phase_psd * cfg.clock_psd_factor),
         clock_drift_psd=f64(2.0 * gps.clock_drift_sigma**2 / gps.clock_drift_tau * cfg.clock_psd_factor),
+        baro_bias_tau=f64(b_tau),
+        baro_bias_psd=f64(b_psd),
+        baro_scale_var=f64(state_scale**2 / cfg.rate_hz),
     )
     if cfg.baro_sigma_m > 0:
         baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
+    elif cfg.baro_bias_state:
+        baro_sigma, baro_scale = baro.noise_sigma, 0.0
     else:
         baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
         baro_scale = baro.scale_factor_sigma
@@ -185,8 +210,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         nonholonomic_sigma=f64(cfg.nonholonomic_sigma_mps),
         baro_sigma=f64(baro_sigma),
         baro_scale_sigma=f64(baro_scale),
+        baro_state_scale_sigma=f64(state_scale),
         baro_delay_tau=f64(baro.delay_tau),
-        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5)) | (not cfg.baro_vertical_only)),
+        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5, 17)) | (not cfg.baro_vertical_only)),
         pseudorange_sigma=f64(pr_sigma),
         gate_threshold=gate_thresholds(cfg.gate_probability),
     )

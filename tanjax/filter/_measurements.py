@@ -5,6 +5,8 @@ exp([phi x]) C_bn, so C^_nb = C_nb (I - [phi x]):
 
     body velocity   v^_b = C^_nb v^ = v_b + C_nb dv + C_nb [v x] phi
     height          h^ = h - dp_D,  v^_D = v_D + dv_D
+    baro reading    h^ + lag^ + b^ = h_b + (-dp_D + tau dv_D + dbb)   (lag^ - lag = tau dv_D
+                    for a velocity error slow against tau)
     position        NED offset of the estimate from a fix = dp
     pseudorange     rho^_i = |r_s,i - r^| + c^_b = rho_i - u_i^T C_en dp + dcb
                     (u_i the unit line of sight user -> satellite in ECEF)
@@ -50,8 +52,8 @@ def _nonholonomic(est, params):
 
 def _baro(est, h_baro, params):
     nav = est.nav
-    residual = (nav.h + params.baro_delay_tau * nav.v_ned[2] - h_baro)[None]
-    H = _row({2: -1.0, 5: params.baro_delay_tau})
+    residual = (nav.h + est.baro.lag + est.baro.bias - h_baro)[None]
+    H = _row({2: -1.0, 5: params.baro_delay_tau, 17: 1.0})
     R = jnp.reshape(params.baro_sigma**2 + (params.baro_scale_sigma * nav.h) ** 2, (1,))
     return Linearized(residual, H, R, _all(1), params.baro_gain_mask)
 
@@ -62,6 +64,8 @@ def _position_fix(est, fix):
     h_fix = fix.h if n == 3 else nav.h
     residual = earth.geodetic_to_ned_offset(fix.lat, fix.lon, h_fix, nav.lat, nav.lon, nav.h)[:n]
     H = jnp.eye(n, N_STATES)
+    if fix.H_vel is not None:
+        H = H.at[:, 3:5].set(fix.H_vel[:n])
     return Linearized(residual, H, fix.R, _all(n))
 
 
@@ -71,7 +75,9 @@ def _pseudoranges(est, meas, params):
     rng = jnp.sqrt(jnp.sum(los**2, axis=-1))
     h_pos = -((los / rng[:, None]) @ earth.dcm_ecef_from_ned(nav.lat, nav.lon))
     n_sat = meas.pseudorange.shape[0]
-    H = jnp.concatenate([h_pos, jnp.zeros((n_sat, 12)), jnp.ones((n_sat, 1)), jnp.zeros((n_sat, 1))], axis=1)
+    H = jnp.concatenate(
+        [h_pos, jnp.zeros((n_sat, 12)), jnp.ones((n_sat, 1)), jnp.zeros((n_sat, N_STATES - 16))], axis=1
+    )
     residual = rng + est.clock[0] - meas.pseudorange
     return Linearized(residual, H, jnp.full(n_sat, params.pseudorange_sigma**2), meas.visible)
 
@@ -88,14 +94,20 @@ def update_nonholonomic(est, params, enabled):
     return error_update(est, _nonholonomic(est, params), enabled, params)
 
 
-def update_baro(est, h_baro, params, enabled):
-    """Barometric altitude (m), read through the sensor's first-order lag, which in steady
-    state reads h + tau_dy v_D: predicted h^ + tau_dy v^_D, H = [-1 on dp_D, tau_dy on dv_D].
+def baro_altitude(est, h_baro):
+    """The altitude a barometer reading h_baro says: its lag and estimated error removed."""
+    return h_baro - est.baro.lag - est.baro.bias
 
-    The 17-state filter has no barometer states, so the bias, scale-factor and slow
-    atmospheric errors enter as white noise: R = baro_sigma^2 + (baro_scale_sigma h^)^2
-    (see `filter_params`). With `baro_vertical_only` the update corrects
-    the down position and velocity alone (see `error_update`'s gain mask)."""
+
+def update_baro(est, h_baro, params, enabled):
+    """Barometric altitude (m), read through the sensor's first-order lag and error:
+    predicted h^ + lag^ + b^ (`BaroEstimate`, the lag in the sensor's exact discrete
+    form), H = [-1 on dp_D, tau_dy on dv_D, 1 on the baro error state 17].
+
+    With `baro_bias_state` the bias, atmospheric and scale-factor errors are state 17 and
+    R = noise^2; in the paper's 17-state form they enter as white noise, R = baro_sigma^2
+    + (baro_scale_sigma h^)^2 (see `filter_params`). With `baro_vertical_only` the update
+    corrects the down position and velocity alone (see `error_update`'s gain mask)."""
     return error_update(est, _baro(est, h_baro, params), enabled, params)
 
 
@@ -107,11 +119,13 @@ class PositionFix(NamedTuple):
     lon: jax.Array
     R: jax.Array
     h: jax.Array | None = None
+    H_vel: jax.Array | None = None  # [n, 2] sensitivity to the N/E velocity error (s)
 
 
 def update_position_fix(est, fix, params, enabled):
     """Position fix (e.g. TERCOM), any `fix` with lat, lon, R and, for a 3x3 R, h:
-    residual = NED offset of the estimate from the fix, H = [I 0]."""
+    residual = NED offset of the estimate from the fix, H = [I 0], with H_vel in the N/E
+    velocity columns when given (a fix of a position behind the last one)."""
     return error_update(est, _position_fix(est, fix), enabled, params)
 
 

@@ -10,6 +10,7 @@ Error state x (17), every entry estimate minus truth:
     12:15 dbg   gyro drift estimate error (rad/s)
     15    dcb   receiver clock bias error (m)
     16    dcd   receiver clock drift error (m/s)
+    17    dbb   barometer error estimate error (m): bias + atmospheric + scale factor x h
 
 The INS is compensated with the bias estimates (f^ = f_meas - b^_a, w^ = w_meas - b^_g),
 so the residual IMU errors are -dba + w_a and -dbg + w_g. With w_in = w_ie + w_en,
@@ -24,6 +25,11 @@ relative terms of order e^2 v / R, are neglected):
     phi'   = -w_in x phi - dw_ie - dw_en - C_bn dbg + C_bn w_g
     dba'   = -dba / tau_a + w_ba,     dbg' = -dbg / tau_g + w_bg   (tau = inf: random walk)
     dcb'   = dcd + w_cb,              dcd' = -dcd / tau_c + w_cd   (paper eq. 9)
+    dbb'   = -dbb / tau_b + w_b + sf w_h    (w_b: the atmospheric drive; the scale factor's
+             change sf dh = sf v_D dt taken as a white increment of variance sf^2 v_D^2 dt_f)
+
+With `baro_bias_state` off (the paper's 17-state form) state 17 has zero variance and zero
+driving noise, so it never moves and the filter is the paper's 17-state filter.
 
 where dw_ie = Omega [-sin L, 0, -cos L] dp_N / R_m, dw_en is the differential of
 [v_E / R_n, -v_N / R_m, -v_E tan L / R_n] in (v, dp_N, dp_D), and the normal-gravity
@@ -39,14 +45,15 @@ import jax.numpy as jnp
 from tanjax import earth, ins
 from tanjax.rotations import mat3, matvec3, rotvec_exp, skew
 
-N_STATES = 17
-POS, VEL, ATT, ACCEL_BIAS, GYRO_BIAS, CLOCK = (
+N_STATES = 18
+POS, VEL, ATT, ACCEL_BIAS, GYRO_BIAS, CLOCK, BARO = (
     slice(0, 3),
     slice(3, 6),
     slice(6, 9),
     slice(9, 12),
     slice(12, 15),
     slice(15, 17),
+    slice(17, 18),
 )
 
 
@@ -62,6 +69,9 @@ class ProcessNoise(NamedTuple):
     clock_drift_tau: jax.Array  # () clock drift correlation time (s); inf = random walk
     clock_bias_psd: jax.Array  # () (m^2/s)
     clock_drift_psd: jax.Array  # () (m^2/s^3)
+    baro_bias_tau: jax.Array  # () barometer error correlation time (s); inf = random walk
+    baro_bias_psd: jax.Array  # () (m^2/s)
+    baro_scale_var: jax.Array  # () sf^2 dt_f (s): variance rate per (m/s)^2 of v_D
 
 
 def _rate_jacobians(nav, rm, rn):
@@ -99,7 +109,7 @@ def _position_jacobian(nav, rm, rn):
 
 
 def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
-    """Continuous-time F [17, 17] and the driving-noise density G Q_c G^T [17, 17].
+    """Continuous-time F [18, 18] and the driving-noise density G Q_c G^T [18, 18].
 
     `nav` supplies position and velocity; `C_bn` and `f_b` the attitude and specific force
     the couplings use (the epoch-mean values, see `transition`).
@@ -115,9 +125,17 @@ def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
     dg_dp = jnp.stack([jnp.stack([z, z, z]), jnp.stack([z, z, z]), jnp.stack([dg_dlat / rm, z, -dg_dh])])
     f_vp = mat3(v_x, 2.0 * w_ie_p + w_en_p) + dg_dp
     f_vv = -skew(2.0 * rates.w_ie + rates.w_en) + mat3(v_x, w_en_v)
-    z3, z32, z23 = jnp.zeros((3, 3)), jnp.zeros((3, 2)), jnp.zeros((2, 3))
+    z3 = jnp.zeros((3, 3))
+    z32, z23 = z3, z3  # the last block: clock bias, clock drift, baro error
     diag = lambda x: x * jnp.eye(3)
-    clock = jnp.stack([jnp.stack([0.0, 1.0]), jnp.stack([0.0, -1.0 / noise.clock_drift_tau])])
+    zero = jnp.zeros(())
+    clock = jnp.stack(
+        [
+            jnp.stack([zero, zero + 1.0, zero]),
+            jnp.stack([zero, -1.0 / noise.clock_drift_tau, zero]),
+            jnp.stack([zero, zero, -1.0 / noise.baro_bias_tau]),
+        ]
+    )
     F = jnp.block(
         [
             [_position_jacobian(nav, rm, rn), jnp.eye(3), z3, z3, z3, z32],
@@ -129,7 +147,8 @@ def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
         ]
     )
     C_t = C_bn.T
-    clock_q = jnp.diag(jnp.stack([noise.clock_bias_psd, noise.clock_drift_psd]))
+    baro_q = noise.baro_bias_psd + noise.baro_scale_var * nav.v_ned[2] ** 2
+    clock_q = jnp.diag(jnp.stack([noise.clock_bias_psd, noise.clock_drift_psd, baro_q]))
     Qc = jax.scipy.linalg.block_diag(
         z3,
         mat3(C_bn * noise.vrw_psd, C_t),

@@ -1,7 +1,9 @@
 """Time update of the error covariance and the bias / clock estimates at the filter rate."""
 
+import jax.numpy as jnp
+
 from tanjax.filter._model import ACCEL_BIAS, CLOCK, GYRO_BIAS, transition
-from tanjax.filter._state import Estimate
+from tanjax.filter._state import BaroEstimate, Estimate
 from tanjax.rotations import matvec3
 
 
@@ -14,6 +16,9 @@ def predict(est: Estimate, f_b_mean, w_ib_mean, dt, params) -> Estimate:
         P      <- Phi P Phi^T + Q_d                       (symmetrised)
         b^, c^ <- Phi_bb b^, Phi_cc c^                    (the mean of the Gauss-Markov /
                                                            clock models, eq. 9)
+        lag    <- a lag - tau r (1 - a),  a = exp(-dt / tau),  r = (h^ - h_ref) / dt
+                                                          (the sensor's exact discrete lag,
+                                                           `tanjax.sensors.baro_measure`)
 
     Propagating the estimates with the same transition as their errors keeps the error
     dynamics homogeneous: for a Gauss-Markov bias b' = -b / tau + w the error b^ - b then
@@ -21,10 +26,15 @@ def predict(est: Estimate, f_b_mean, w_ib_mean, dt, params) -> Estimate:
     """
     phi, q = transition(est.nav, f_b_mean, w_ib_mean, dt, params.noise)
     P = phi @ est.P @ phi.T + q
+    tau = params.baro_delay_tau
+    a = jnp.exp(-dt / tau)
+    b = est.baro
+    lag = a * b.lag - tau * (est.nav.h - b.h_ref) / dt * (1.0 - a)
     return Estimate(
         est.nav,
         matvec3(phi[ACCEL_BIAS, ACCEL_BIAS], est.accel_bias),
         matvec3(phi[GYRO_BIAS, GYRO_BIAS], est.gyro_bias),
         phi[CLOCK, CLOCK] @ est.clock,
         0.5 * (P + P.T),
+        BaroEstimate(lag, phi[17, 17] * b.bias, est.nav.h),
     )

@@ -10,8 +10,25 @@ from tanjax.ins import NavState
 from tanjax.rotations import mat3, rotvec_exp
 
 
+class BaroEstimate(NamedTuple):
+    """The barometer as the filter predicts it: its reading is h + lag + bias (+ noise).
+
+    lag: the first-order device lag error h_lag - h (m), propagated with the sensor's own
+    exact discrete form (`tanjax.sensors.baro_measure`) from the INS height change over
+    each epoch; bias: the estimate of the barometer error state 17 (bias, atmospheric
+    error, scale factor x h; zero for ever in the paper's 17-state form); h_ref: the INS
+    height at the end of the last epoch, moved with every correction, so the lag sees the
+    INS's propagation, not its corrections.
+    """
+
+    lag: jax.Array
+    bias: jax.Array
+    h_ref: jax.Array
+
+
 class Estimate(NamedTuple):
-    """One track's estimate: corrected INS, IMU bias and clock estimates, error covariance.
+    """One track's estimate: corrected INS, IMU bias and clock estimates, error covariance,
+    barometer estimate.
 
     The error state (order in `tanjax.filter._model`) is zero between updates: every
     update feeds its estimate back here, so only P carries it.
@@ -21,7 +38,8 @@ class Estimate(NamedTuple):
     accel_bias: jax.Array  # [3] m/s^2, subtracted from the measured specific force
     gyro_bias: jax.Array  # [3] rad/s, subtracted from the measured angular rate
     clock: jax.Array  # [2] receiver clock bias (m), drift (m/s)
-    P: jax.Array  # [17, 17]
+    P: jax.Array  # [18, 18]
+    baro: BaroEstimate
 
 
 def correct_nav(nav: NavState, dx) -> NavState:
@@ -35,33 +53,36 @@ def correct_nav(nav: NavState, dx) -> NavState:
     return NavState(lat, lon, h, nav.v_ned - dx[3:6], mat3(rotvec_exp(-dx[6:9]), nav.C_bn))
 
 
-def feedback(est: Estimate, dx, P) -> Estimate:
-    """Closed loop: subtract the estimated error dx [17] from the INS, the bias and clock
-    estimates, and reset the error state to zero (P, the posterior, is kept as it is:
-    the reset Jacobian differs from I by the second-order term [phi x] / 2)."""
+def feedback(est: Estimate, dx, P, params) -> Estimate:
+    """Closed loop: subtract the estimated error dx [18] from the INS, the bias, clock and
+    barometer estimates, and reset the error state to zero (P, the posterior, is kept as
+    it is: the reset Jacobian differs from I by the second-order term [phi x] / 2).
+
+    The lag estimate's error is tau dv_D (the baro model's H, for a velocity error slow
+    against tau), so a velocity correction dx_vD moves it by tau dx_vD."""
+    b = est.baro
     return Estimate(
         correct_nav(est.nav, dx),
         est.accel_bias - dx[9:12],
         est.gyro_bias - dx[12:15],
         est.clock - dx[15:17],
         P,
+        BaroEstimate(b.lag - params.baro_delay_tau * dx[5], b.bias - dx[17], b.h_ref + dx[2]),
     )
 
 
 def init_estimate(true_nav: NavState, key, params) -> Estimate:
     """Initial estimate of one track: the truth plus errors drawn from the initial
-    1-sigma (when `params.draw_initial_errors`), zero bias and clock estimates, and
-    P0 = diag(init_sigma^2).
+    1-sigma (when `params.draw_initial_errors`), zero bias, clock, lag and barometer
+    estimates, and P0 = diag(init_sigma^2), the barometer's scale factor at the initial
+    height added to its error variance (state 17).
 
     Only position, velocity and attitude errors are drawn here; the bias and clock errors
     are the negated true sensor errors that the sensor models draw from the same sigmas.
     """
     e = jax.random.normal(key, (9,)) * params.init_sigma[:9]
     e = jnp.where(params.draw_initial_errors, e, 0.0)
-    return Estimate(
-        correct_nav(true_nav, -e),
-        jnp.zeros(3),
-        jnp.zeros(3),
-        jnp.zeros(2),
-        jnp.diag(params.init_sigma**2),
-    )
+    nav = correct_nav(true_nav, -e)
+    P0 = jnp.diag(params.init_sigma**2).at[17, 17].add((params.baro_state_scale_sigma * nav.h) ** 2)
+    zero = jnp.zeros(())
+    return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, nav.h))

@@ -16,10 +16,10 @@ class Linearized(NamedTuple):
     R is either a vector [m] of independent row variances or a full covariance [m, m]."""
 
     residual: jax.Array  # [m]
-    H: jax.Array  # [m, 17]
+    H: jax.Array  # [m, 18]
     R: jax.Array  # [m] or [m, m]
     valid: jax.Array  # [m] bool
-    gain_mask: jax.Array | None = None  # [17] bool: states the update may correct (None: all)
+    gain_mask: jax.Array | None = None  # [18] bool: states the update may correct (None: all)
 
 
 class UpdateInfo(NamedTuple):
@@ -89,6 +89,6 @@ def error_update(est: Estimate, meas: Linearized, enabled, params):
     (P, dx, nis, _), _ = jax.lax.scan(_scalar_update, carry, (Hw, rw), unroll=min(m, 3))
     n_valid = jnp.sum(valid)
     accepted = jnp.asarray(enabled, dtype=bool) & (n_valid > 0) & (nis <= params.gate_threshold[n_valid])
-    updated = feedback(est, dx, 0.5 * (P + P.T))
+    updated = feedback(est, dx, 0.5 * (P + P.T), params)
     est = jax.tree.map(lambda new, old: jnp.where(accepted, new, old), updated, est)
     return est, UpdateInfo(-residual, 0.5 * (S + S.T), accepted)

@@ -209,9 +209,11 @@ class TercomFix(NamedTuple):
 
     lat, lon (rad), h (m, map terrain height); R [2,2] N/E noise (m^2); R_ned [3,3] with the
     height fix (D = -h); accepted (N/E fix), height_accepted; innovation [2] = fix - INS
-    (N/E m), S = P + R, chi2 = nu^T S^-1 nu; diagnostics: best, second (metric values; m or
-    m^2), ratio, shift [2] (rows north, cols east, cells, refined), n_candidates,
-    roughness (sigma_T, m), sigma_z (std of successive differences, m), checks.
+    (N/E m), S = P + R (P of the shift when P_pv is given), H_vel [3, 2] the residual's
+    sensitivity to the N/E velocity error (s; zero without P_pv), chi2 = nu^T S^-1 nu;
+    diagnostics: best, second (metric values; m or m^2), ratio, shift [2] (rows north,
+    cols east, cells, refined), n_candidates, roughness (sigma_T, m), sigma_z (std of
+    successive differences, m), checks.
     """
 
     lat: jax.Array
@@ -223,6 +225,7 @@ class TercomFix(NamedTuple):
     height_accepted: jax.Array
     innovation: jax.Array
     S: jax.Array
+    H_vel: jax.Array
     chi2: jax.Array
     best: jax.Array
     second: jax.Array
@@ -349,11 +352,16 @@ def _map_along(terrain_map, lat, lon, s):
     return h, g, ok
 
 
-def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m) -> TercomFix:
+def tercom_fix(
+    terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m, P_pv=None, sample_dt=0.0
+) -> TercomFix:
     """Correlate the profile with the map and return a fix of its last point (see module doc).
 
     sigma_ne_m: the filter's N/E position uncertainty at the last point, [2] 1-sigma (m) or
     [2,2] covariance (m^2); it shapes the search window and the chi-square gate.
+    P_pv: optionally the filter's covariance [4, 4] of (position N/E, velocity N/E) and
+    sample_dt the time between profile samples (s): the fix then carries its sensitivity
+    to the velocity error (`H_vel`, step 4b of the module doc) and gates with it.
     """
     p = params
     w, n = p.window_cells, p.profile_length
@@ -434,6 +442,18 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
         R = R + jnp.diag(cell * cell) / 12.0
     conditioned = (lam_min > _MIN_CURVATURE * jnp.sum(g_along * g_along)) & jnp.all(jnp.isfinite(R))
 
+    # 4b. misregistration: the profile was laid at INS positions whose error changed along
+    #     it; with a velocity error dv the point k (Delta_k = N - 1 - k samples before the
+    #     last) is off by dp_N - Delta_k dt dv, and the best shift is -(dp_N - L dv),
+    #     L = dt A^-1 sum_k Delta_k g_k g_k^T (g uncentred on the right), the information-
+    #     weighted age of the profile: the fix measures the position L dv behind the last point
+    delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
+    L = sample_dt * (A_inv @ (g.T @ (delta[:, None] * g_along)))
+    L = jnp.where(jnp.isfinite(L), L, 0.0)
+    if P_pv is not None:
+        M = jnp.concatenate([jnp.eye(2), -L], axis=1)
+        P = M @ P_pv @ M.T
+
     # 5. chi-square gate
     nu = s * cell
     S_inv, _ = _inv2(P + R)
@@ -461,6 +481,10 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
     var_h = g_f @ Rg + p.map_height_sigma_m**2
     var_h = jnp.where(height_accepted, var_h, _REJECTED_VAR_M2)
     R_ned = jnp.block([[R, -Rg[:, None]], [-Rg[None, :], var_h[None, None]]])
+    # residual (INS minus fix, NED) sensitivity to the N/E velocity error: -L for N/E; the
+    # map height at a fix that is L dv off is g^T L dv off, so +g^T L for D (D = -h)
+    L = jnp.where(accepted, L, 0.0)
+    H_vel = jnp.concatenate([-L, (g_f @ L)[None]])
     return TercomFix(
         lat=lat_f,
         lon=lon_f,
@@ -471,6 +495,7 @@ def tercom_fix(terrain_map: terrain.TerrainMap, profile: Profile, params: Tercom
         height_accepted=height_accepted,
         innovation=jnp.where(accepted, nu, 0.0),
         S=P + R,
+        H_vel=H_vel,
         chi2=chi2,
         best=best,
         second=second,
