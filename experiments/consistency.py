@@ -10,21 +10,23 @@ import argparse
 import numpy as np
 
 import tanjax
-from tanjax import engine, metrics
+from tanjax import engine, metrics, report
 
 
 def consistency(res):
     """A dict of the run's consistency figures (see the module doc)."""
     out = res.output
+    c = report.consistency_of(res)
     w = metrics.window_mask(res.time_s, res.summary.window_s)
-    z2 = (out.pos_err[:, w] / out.pos_sigma[:, w]) ** 2  # [n, k, 3]
     acc = np.asarray(out.fix_accepted)
     fe = np.asarray(out.fix_err)[acc]  # [m, 2]
     row = {
         "tracks": res.n_tracks,
         "converged": res.summary.n_converged,
-        "nees_mean": z2.reshape(-1, 3).mean(axis=0),
-        "nees_median": np.median(z2.reshape(-1, 3), axis=0),
+        "nees_mean": c.nees_ned,
+        "nees_median": c.median_nees_ned,
+        "fix_nis": c.fix_nis,
+        "reacquired": c.n_reacquired,
         "mean_abs": np.abs(out.pos_err[:, w]).reshape(-1, 3).mean(axis=0),
         "n_fix": len(fe),
         "fix_mean": fe.mean(axis=0) if len(fe) else np.full(2, np.nan),
@@ -32,9 +34,6 @@ def consistency(res):
         "fix_rms": np.sqrt(np.mean(fe**2, axis=0)) if len(fe) else np.full(2, np.nan),
         "fix_attempts": int(np.sum(np.asarray(out.fix_checks)[..., 0])),
     }
-    if hasattr(out, "fix_nis"):
-        nis = np.asarray(out.fix_nis)[acc]
-        row["fix_nis"] = float(np.mean(nis)) if len(nis) else np.nan
     return row
 
 
@@ -45,14 +44,12 @@ def line(name, r):
         f"{f(r['mean_abs'])} | {r['n_fix']}/{r['fix_attempts']} | {f(r['fix_mean'])} | {f(r['fix_se'])} | "
         f"{f(r['fix_rms'])} |"
     )
-    if "fix_nis" in r:
-        s += f" {r['fix_nis']:.2f} |"
-    return s
+    return s + f" {r['fix_nis']:.2f} | {r['reacquired']} |"
 
 
 HEAD = (
     "| run | converged | mean (e/s)^2 N/E/D | median (e/s)^2 N/E/D | mean abs err N/E/D m (all) | fixes acc/att | "
-    "fix mean err N/E m | fix s.e. N/E | fix rms N/E m | fix NIS |"
+    "fix mean err N/E m | fix s.e. N/E | fix rms N/E m | fix NIS | re-acq |"
 )
 
 

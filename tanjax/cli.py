@@ -94,6 +94,9 @@ def cmd_report(args):
     loaded = [io.read_summary(p) for p in args.results]
     rows = [(str(p), s) for p, s in zip(args.results, loaded)]
     print(report.csv(rows) if args.csv else report.table(rows))
+    if not args.csv:  # the consistency of the filter over the window, all tracks
+        print()
+        print(report.consistency_table([(str(p), report.consistency_of(io.read_results(p))) for p in args.results]))
     if args.figures:
         written = report.figures(args.results, args.figures)
         for w in written:

@@ -95,6 +95,8 @@ class TrackOutput(NamedTuple):
     fix_accepted: jax.Array  # [B] bool
     fix_err: jax.Array  # [B, 2] TERCOM fix minus truth, N/E (m); NaN where no fix
     fix_checks: jax.Array  # [B, 7] the TERCOM acceptance checks (tan.TercomChecks order)
+    fix_nis: jax.Array  # [B] e^T R^-1 e of the fix against its own model (tan.fix_nis); NaN where no fix
+    fix_reacquired: jax.Array  # [B] bool: the integrity monitor re-opened the search (tan.monitor)
 
 
 _N_CHECKS = len(tan.TercomChecks._fields)
@@ -229,6 +231,8 @@ class BlockOutput(NamedTuple):
     fix_accepted: jax.Array  # bool
     fix_err: jax.Array  # [2]
     fix_checks: jax.Array  # [7]
+    fix_nis: jax.Array
+    fix_reacquired: jax.Array
 
 
 def _streams(key):
@@ -341,13 +345,14 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
     fix_mask = at(shared.fix_mask)
     state, out = jax.lax.scan(_output_step, state, (epoch_xs, at(shared.truth_C_out)))
     if not s.tercom:
-        return state, BlockOutput(out, jnp.zeros((), bool), jnp.full(2, jnp.nan), jnp.zeros(_N_CHECKS, bool))
+        no = jnp.zeros((), bool)
+        return state, BlockOutput(out, no, jnp.full(2, jnp.nan), jnp.zeros(_N_CHECKS, bool), jnp.nan, no)
     est, sens, profile = state
-    lat, lon, h = (a[-1, -1] for a in epoch_xs[2:5])
+    lat, lon, h, v = (a[-1, -1] for a in epoch_xs[2:6])
     ne = jnp.array([0, 1, 3, 4])  # position and velocity N/E: the fix's misregistration
     sample_dt = s.epochs_per_sample * s.dt_epoch
     fix = tan.tercom_fix(p.terrain, profile, tercom_params, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
-    lat_prior, lon_prior = est.nav.lat, est.nav.lon
+    lat_prior, lon_prior, v_prior = est.nav.lat, est.nav.lon, est.nav.v_ned
     if tercom_params.height_fix:  # N/E/D fix: the vertical channel from the map
         enabled = fix_mask & fix.accepted & fix.height_accepted
         fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + p.sensor_height_m, fix.H_vel)
@@ -355,10 +360,16 @@ def _block(state: TrackState, key, b, shared: Shared, params: Params, schedule: 
     else:
         est, info = filt.update_position_fix(est, fix, p.filter, fix_mask & fix.accepted)
     profile = tan.profile_shift(profile, est.nav.lat - lat_prior, est.nav.lon - lon_prior)
+    profile, reopen = tan.monitor(profile, fix, tercom_params, fix_mask)
+    est = filt.widen_position(est, jnp.outer(fix.offset, fix.offset), reopen)
     fix_err = earth.geodetic_to_ned_offset(lat, lon, h, fix.lat, fix.lon, h)[:2]
     used = info.accepted & fix_mask & fix.accepted
+    nis = tan.fix_nis(fix, fix_err, v_prior[:2] - v[:2])
     checks = jnp.stack(fix.checks) & fix_mask
-    return TrackState(est, sens, profile), BlockOutput(out, used, jnp.where(used, fix_err, jnp.nan), checks)
+    record = BlockOutput(
+        out, used, jnp.where(used, fix_err, jnp.nan), checks, jnp.where(used, nis, jnp.nan), reopen & fix_mask
+    )
+    return TrackState(est, sens, profile), record
 
 
 def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
@@ -370,7 +381,14 @@ def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
         a = a.reshape(a.shape[: axis + 1] + (-1,) + a.shape[axis + 3 :])
         return a[(slice(None),) * (axis + 1) + (slice(schedule.n_outputs),)]
 
-    return TrackOutput(*(flat(a) for a in blocks.series), blocks.fix_accepted, blocks.fix_err, blocks.fix_checks)
+    return TrackOutput(
+        *(flat(a) for a in blocks.series),
+        blocks.fix_accepted,
+        blocks.fix_err,
+        blocks.fix_checks,
+        blocks.fix_nis,
+        blocks.fix_reacquired,
+    )
 
 
 class Results(NamedTuple):

@@ -159,6 +159,10 @@ class ResultsWriter:
         self._file.create_dataset("fixes/error_ne_m", (n, b, 2), dtype="f8")
         checks = self._file.create_dataset("fixes/checks", (n, b, out.fix_checks.shape[-1]), dtype=bool)
         checks.attrs["names"] = list(tan.TercomChecks._fields)
+        self._file.create_dataset("fixes/nis", (n, b), dtype="f8")
+        self._file.create_dataset("fixes/reacquired", (n, b), dtype=bool)
+        reason = self._file.create_dataset("fixes/reason", (n, b), dtype="i1")
+        reason.attrs["codes"] = FIX_REASONS
         self._file.create_dataset("tracks/converged", (n,), dtype=bool)
         self._file.create_dataset("tracks/final_horizontal_m", (n,), dtype="f8")
         self._file.create_dataset("tracks/mean_abs_error_ned_m", (n, 3), dtype="f8")
@@ -175,6 +179,9 @@ class ResultsWriter:
         f["fixes/accepted"][sl] = out.fix_accepted
         f["fixes/error_ne_m"][sl] = out.fix_err
         f["fixes/checks"][sl] = out.fix_checks
+        f["fixes/nis"][sl] = out.fix_nis
+        f["fixes/reacquired"][sl] = out.fix_reacquired
+        f["fixes/reason"][sl] = fix_reasons(out.fix_accepted, out.fix_checks)
         f["tracks/converged"][sl] = stats.converged
         f["tracks/final_horizontal_m"][sl] = stats.final_horizontal_m
         f["tracks/mean_abs_error_ned_m"][sl] = stats.mean_abs_ned_m
@@ -202,6 +209,20 @@ class ResultsWriter:
         return self._atomic.__exit__(exc_type, exc, tb)
 
 
+FIX_REASONS = (
+    "-2: no attempt (every check false), -1: accepted, 0-6: the first failed TERCOM check "
+    + (", ".join(f"{i} {name}" for i, name in enumerate(tan.TercomChecks._fields)))
+    + f", {len(tan.TercomChecks._fields)}: the filter's innovation gate"
+)
+
+
+def fix_reasons(accepted, checks):
+    """Why each fix attempt was rejected [..., B] int8 (codes in FIX_REASONS)."""
+    accepted, checks = np.asarray(accepted), np.asarray(checks)
+    first = np.where(checks.all(-1), checks.shape[-1], np.argmin(checks, axis=-1))
+    return np.where(accepted, -1, np.where(~checks.any(-1), -2, first)).astype(np.int8)
+
+
 class ResultsFile(NamedTuple):
     """A results file read back: series as arrays [N, K, 3], summary as metrics.Summary."""
 
@@ -217,6 +238,9 @@ class ResultsFile(NamedTuple):
     fix_accepted: np.ndarray
     fix_err: np.ndarray
     fix_checks: np.ndarray
+    fix_nis: np.ndarray
+    fix_reacquired: np.ndarray
+    fix_reason: np.ndarray
     summary: "metrics.Summary"
     config_text: str
     seed: int
@@ -253,6 +277,9 @@ def read_results(path, tracks=slice(None)) -> ResultsFile:
             fix_accepted=f["fixes/accepted"][tracks],
             fix_err=f["fixes/error_ne_m"][tracks],
             fix_checks=f["fixes/checks"][tracks],
+            fix_nis=f["fixes/nis"][tracks],
+            fix_reacquired=f["fixes/reacquired"][tracks],
+            fix_reason=f["fixes/reason"][tracks],
             summary=_summary(f),
             config_text=str(f.attrs["config"]),
             seed=int(f.attrs["seed"]),

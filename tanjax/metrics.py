@@ -85,3 +85,29 @@ def summarize(stats: TrackStats, window_s) -> Summary:
         cep90_m=cep(stats.final_horizontal_m, 0.9),
         window_s=np.asarray(window_s, dtype=float),
     )
+
+
+class Consistency(NamedTuple):
+    """Does the filter's sigma tell the truth? Over the statistics window and ALL tracks
+    (a diverged track is the filter's failure too); 1 for an honest filter."""
+
+    nees_ned: np.ndarray  # [3] mean (e / sigma)^2 per axis
+    median_nees_ned: np.ndarray  # [3]
+    fix_nis: float  # mean e^T R^-1 e of the accepted fixes (2 dof: 2 when honest); NaN: none
+    n_fixes: int  # accepted fixes
+    n_reacquired: int  # searches re-opened by the integrity monitor
+
+
+def consistency(pos_err, pos_sigma, time_s, window_s, fix_accepted, fix_nis, fix_reacquired) -> Consistency:
+    """The Consistency of a run from its errors and sigmas [n, K, 3] and fix records [n, B]."""
+    w = window_mask(np.asarray(time_s), window_s)
+    z2 = ((np.asarray(pos_err)[:, w] / np.asarray(pos_sigma)[:, w]) ** 2).reshape(-1, 3)
+    acc = np.asarray(fix_accepted, bool)
+    nis = np.asarray(fix_nis)[acc]
+    return Consistency(
+        z2.mean(axis=0),
+        np.median(z2, axis=0),
+        float(nis.mean()) if nis.size else float("nan"),
+        int(acc.sum()),
+        int(np.asarray(fix_reacquired).sum()),
+    )

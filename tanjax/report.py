@@ -73,6 +73,33 @@ def csv(rows):
     return buf.getvalue().rstrip("\n")
 
 
+def consistency_table(rows):
+    """Markdown table of (label, metrics.Consistency) pairs: the filter's honesty."""
+    head = ["run", "mean (e/s)^2 N", "E", "D", "median N", "E", "D", "accepted fixes", "fix NIS (2)", "re-acquired"]
+    f = lambda x: f"{x:.2f}"
+    body = [
+        [label, *map(f, c.nees_ned), *map(f, c.median_nees_ned), str(c.n_fixes), f(c.fix_nis), str(c.n_reacquired)]
+        for label, c in rows
+    ]
+    return markdown(head, body)
+
+
+def consistency_of(res):
+    """metrics.Consistency of a run (engine.Results) or a results file read back (io.ResultsFile)."""
+    from tanjax import metrics
+
+    out = getattr(res, "output", res)
+    return metrics.consistency(
+        out.pos_err,
+        out.pos_sigma,
+        res.time_s,
+        res.summary.window_s,
+        out.fix_accepted,
+        out.fix_nis,
+        out.fix_reacquired,
+    )
+
+
 def figures(paths, out_dir):
     """Draw the paper's figures for each results file into out_dir; returns the files."""
     from tanjax import io, plots

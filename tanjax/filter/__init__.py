@@ -25,7 +25,7 @@ from tanjax.filter._measurements import (
 )
 from tanjax.filter._model import N_STATES, ProcessNoise, discretize, error_dynamics, transition
 from tanjax.filter._predict import predict
-from tanjax.filter._state import BaroEstimate, Estimate, correct_nav, feedback, init_estimate
+from tanjax.filter._state import BaroEstimate, Estimate, correct_nav, feedback, init_estimate, widen_position
 from tanjax.filter._update import Linearized, UpdateInfo, error_update
 
 __all__ = [
@@ -55,4 +55,5 @@ __all__ = [
     "update_odometer",
     "update_position_fix",
     "update_pseudoranges",
+    "widen_position",
 ]

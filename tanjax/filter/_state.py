@@ -86,3 +86,8 @@ def init_estimate(true_nav: NavState, key, params) -> Estimate:
     P0 = jnp.diag(params.init_sigma**2).at[17, 17].add((params.baro_state_scale_sigma * nav.h) ** 2)
     zero = jnp.zeros(())
     return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, nav.h))
+
+
+def widen_position(est: Estimate, C, enabled) -> Estimate:
+    """Add C [2, 2] (m^2) to the N/E position covariance where enabled (re-open a search)."""
+    return est._replace(P=est.P.at[:2, :2].add(jnp.where(enabled, C, 0.0)))

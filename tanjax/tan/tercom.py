@@ -43,7 +43,16 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
        R = sigma_r^2 (sum g g^T)^-1 + [quantisation diag(dN^2, dE^2)/12 if not subcell]
            + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - demeaned)
 
-   at the final shift; dN, dE = the cell size in metres at the last point. A singular
+   at the final shift; dN, dE = the cell size in metres at the last point; with
+   `surface_covariance` plus the spread of the whole-cell shifts under the profile's
+   likelihood (`_surface_covariance`: flat valleys, near-equal minima); R_single is this
+   one fix's noise, and R = R_single x profile_length / fix_interval_samples with
+   `overlap_inflation`, so fixes that share samples count them once. With the filter's
+   position/velocity covariance the fix also carries H_vel, its sensitivity to the
+   velocity error: the profile was laid at INS positions whose error changed along it,
+   so the best shift measures the position L dv behind the last point (L the
+   information-weighted profile age, step 4b); the gate then uses the covariance of
+   that. A singular
    curvature rejects the fix: the least eigenvalue of sum g g^T (centred) must exceed
    1e-6 sum |g|^2 (uncentred), so flat ground, a plane (the centred gradients of a
    plane are rounding) and one-dimensional ridges give no fix.
@@ -124,6 +133,31 @@ class TercomConfig:
     fix_sigma_floor_m: float = field(
         default=5.0, metadata={"min": 0.0, "doc": "1-sigma added in quadrature to the fix noise, N and E"}
     )
+    surface_covariance: bool = field(
+        default=False,
+        metadata={
+            "doc": "add to R the spread of the whole-cell shifts under the profile's "
+            "likelihood (the correlation surface), which sees flat valleys and near-equal "
+            "minima that the local curvature does not; on, a track's last bits depend on "
+            "its batch (see _surface_covariance)"
+        },
+    )
+    overlap_inflation: bool = field(
+        default=True,
+        metadata={
+            "doc": "R times profile_length / fix_interval_samples (when above 1): successive "
+            "fixes that reuse samples count each sample's information once"
+        },
+    )
+    reacquire_after: int = field(
+        default=3,
+        metadata={
+            "min": 0,
+            "doc": "integrity monitor: after this many successive fixes that pass every check "
+            "but the gate, the search re-opens (the filter's N/E covariance widened by the "
+            "innovation nu nu^T, which widens the window); 0: never",
+        },
+    )
     chi2_gate_prob: float = field(
         default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"}
     )
@@ -154,6 +188,9 @@ class TercomConfig:
             min_roughness_m=float(self.min_roughness_m),
             subcell=bool(self.subcell),
             fix_sigma_floor_m=float(self.fix_sigma_floor_m),
+            surface_covariance=bool(self.surface_covariance),
+            overlap_inflation=bool(self.overlap_inflation),
+            reacquire_after=int(self.reacquire_after),
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
             height_fix=bool(self.height_fix),
             map_height_sigma_m=float(self.map_height_sigma_m),
@@ -177,6 +214,9 @@ class TercomParams(NamedTuple):
     min_roughness_m: float
     subcell: bool
     fix_sigma_floor_m: float
+    surface_covariance: bool
+    overlap_inflation: bool
+    reacquire_after: int
     chi2_gate: float
     height_fix: bool
     map_height_sigma_m: float
@@ -184,12 +224,14 @@ class TercomParams(NamedTuple):
 
 class Profile(NamedTuple):
     """Ring buffer of the last N samples: INS-indicated lat, lon (rad), measured terrain
-    height (m); count = samples pushed so far (the next goes to count % N)."""
+    height (m); count = samples pushed so far (the next goes to count % N); misses = the
+    run of fixes that passed every check but the gate (`monitor`)."""
 
     lat: jax.Array
     lon: jax.Array
     h_meas: jax.Array
     count: jax.Array
+    misses: jax.Array
 
 
 class TercomChecks(NamedTuple):
@@ -210,7 +252,8 @@ class TercomFix(NamedTuple):
     lat, lon (rad), h (m, map terrain height); R [2,2] N/E noise (m^2); R_ned [3,3] with the
     height fix (D = -h); accepted (N/E fix), height_accepted; innovation [2] = fix - INS
     (N/E m), S = P + R (P of the shift when P_pv is given), H_vel [3, 2] the residual's
-    sensitivity to the N/E velocity error (s; zero without P_pv), chi2 = nu^T S^-1 nu;
+    sensitivity to the N/E velocity error (s; zero without P_pv), R_single the fix's own
+    noise (R before the overlap inflation), offset [2] = nu even when rejected, chi2 = nu^T S^-1 nu;
     diagnostics: best, second (metric values; m or m^2), ratio, shift [2] (rows north,
     cols east, cells, refined), n_candidates, roughness (sigma_T, m), sigma_z (std of
     successive differences, m), checks.
@@ -226,6 +269,8 @@ class TercomFix(NamedTuple):
     innovation: jax.Array
     S: jax.Array
     H_vel: jax.Array
+    R_single: jax.Array
+    offset: jax.Array
     chi2: jax.Array
     best: jax.Array
     second: jax.Array
@@ -240,17 +285,17 @@ class TercomFix(NamedTuple):
 def profile_init(params: TercomParams) -> Profile:
     """An empty profile of params.profile_length samples."""
     z = jnp.zeros(params.profile_length)
-    return Profile(z, z, z, jnp.zeros((), jnp.int32))
+    return Profile(z, z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
 def profile_push(profile: Profile, lat, lon, h_meas) -> Profile:
     """Append one sample (INS lat, lon; measured terrain height), overwriting the oldest."""
     i = profile.count % profile.lat.shape[0]
-    return Profile(
-        profile.lat.at[i].set(lat),
-        profile.lon.at[i].set(lon),
-        profile.h_meas.at[i].set(h_meas),
-        profile.count + 1,
+    return profile._replace(
+        lat=profile.lat.at[i].set(lat),
+        lon=profile.lon.at[i].set(lon),
+        h_meas=profile.h_meas.at[i].set(h_meas),
+        count=profile.count + 1,
     )
 
 
@@ -352,6 +397,30 @@ def _map_along(terrain_map, lat, lon, s):
     return h, g, ok
 
 
+def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
+    """Spread [2, 2] (m^2) of the whole-cell shifts under the profile's likelihood.
+
+    With white residuals of variance sigma^2 = msd_best n / (n - 1) the log-likelihood of
+    shift s is -n (msd(s) - msd_best) / (2 sigma^2) (mad: msd ~ pi/2 mad^2 for Gaussian
+    errors); its weighted covariance over the candidates is zero for a peak one cell
+    sharp (the Gauss-Newton curvature then says it all) and the width of a flat valley or
+    of two near-equal minima, which the local curvature does not see. Off by default: with
+    it a track's last bits depend on the batch it runs in (measured 2e-13 m between 2 and
+    3 tracks per device; the cause was not found: not the exp, the moments' order or the
+    weights' round-off), which the engine promises they do not.
+    """
+    msd = (lambda J: 0.5 * jnp.pi * J * J) if metric.startswith("mad") else (lambda J: J)
+    var = jnp.maximum(msd(best) * n / (n - 1), _METRIC_RESOLUTION_M**2)
+    wts = jnp.exp(-n * (msd(Jm) - msd(best)) / (2.0 * var))  # 0 where Jm = inf
+    vn = ((shifts - shifts[a]) * cell[0])[:, None]  # rows north
+    ve = ((shifts - shifts[b]) * cell[1])[None, :]  # columns east
+    total = jnp.sum(wts)
+    mn, me = jnp.sum(wts * vn) / total, jnp.sum(wts * ve) / total
+    dn, de = vn - mn, ve - me
+    c = jnp.stack([jnp.sum(wts * dn * dn), jnp.sum(wts * dn * de), jnp.sum(wts * de * de)]) / total
+    return jnp.stack([jnp.stack([c[0], c[1]]), jnp.stack([c[1], c[2]])])
+
+
 def tercom_fix(
     terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m, P_pv=None, sample_dt=0.0
 ) -> TercomFix:
@@ -440,6 +509,11 @@ def tercom_fix(
     R = sigma_r2 * A_inv + floor2 * jnp.eye(2)
     if not p.subcell:
         R = R + jnp.diag(cell * cell) / 12.0
+    if p.surface_covariance:
+        R = R + _surface_covariance(Jm, best, a, b, shifts, cell, n, p.metric)
+    R_single = R  # one fix's own noise (its NIS); the filter's R counts reused samples once
+    if p.overlap_inflation:
+        R = R * max(1.0, n / p.fix_interval_samples)
     conditioned = (lam_min > _MIN_CURVATURE * jnp.sum(g_along * g_along)) & jnp.all(jnp.isfinite(R))
 
     # 4b. misregistration: the profile was laid at INS positions whose error changed along
@@ -496,6 +570,8 @@ def tercom_fix(
         innovation=jnp.where(accepted, nu, 0.0),
         S=P + R,
         H_vel=H_vel,
+        R_single=jnp.where(accepted, R_single, _REJECTED_VAR_M2 * jnp.eye(2)),
+        offset=nu,
         chi2=chi2,
         best=best,
         second=second,
@@ -506,3 +582,28 @@ def tercom_fix(
         sigma_z=sigma_z,
         checks=checks,
     )
+
+
+def monitor(profile: Profile, fix: TercomFix, params: TercomParams, attempted):
+    """Integrity monitor after a fix attempt: (profile, reopen).
+
+    A fix that passes every check but the chi-square gate (unique, rough, conditioned,
+    bracketed) disagrees with a filter that may have locked onto a false fix; after
+    `reacquire_after` such fixes in a row `reopen` says to widen the filter's N/E
+    covariance (by nu nu^T, nu = `fix.offset`), so the window and the gate admit the
+    match again. An accepted fix ends the run.
+    """
+    c = fix.checks
+    gate_only = attempted & c.full & c.on_map & c.interior & c.unique & c.rough & c.conditioned & ~c.in_gate
+    misses = jnp.where(attempted & fix.accepted, 0, profile.misses + gate_only.astype(jnp.int32))
+    reopen = (misses >= params.reacquire_after) & (params.reacquire_after > 0)
+    return profile._replace(misses=jnp.where(reopen, 0, misses)), reopen
+
+
+def fix_nis(fix: TercomFix, fix_error_ne, vel_error_ne):
+    """Normalised error e^T R^-1 e of a fix against its own model: e = fix minus truth less
+    the modelled misregistration H_vel dv, R = the fix's own noise `R_single` (2 dof: mean
+    2 for honest noise)."""
+    e = fix_error_ne + fix.H_vel[:2] @ vel_error_ne
+    R_inv, _ = _inv2(fix.R_single)
+    return e @ R_inv @ e
