@@ -122,3 +122,21 @@ def test_bad_truth_files_name_the_file_and_dataset(truth, tmp_path):
         io.read_truth(variant("jitter.h5", jitter))
     with pytest.raises(io.FileFormatError, match=r"nothere\.h5: cannot open"):
         io.read_truth(tmp_path / "nothere.h5")
+
+
+def test_fix_reasons_name_the_first_failed_check():
+    """fixes/reason: -1 accepted, -2 no attempt (every check false), else the first failed
+    TERCOM check, or 7 when every check passed and the filter's gate rejected it."""
+    from tanjax.io import fix_reasons
+
+    checks = np.array(
+        [
+            [True] * 7,
+            [False] * 7,
+            [True, True, True, False, True, False, True],
+            [True] * 6 + [False],
+            [True] * 7,
+        ]
+    )
+    accepted = np.array([True, False, False, False, False])
+    np.testing.assert_array_equal(fix_reasons(accepted, checks), [-1, -2, 3, 6, 7])

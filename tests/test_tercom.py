@@ -435,3 +435,70 @@ def test_config():
         TercomConfig(metric="ncc")
     with pytest.raises(ValueError, match="min_window_cells"):
         TercomConfig(window_cells=5, exclusion_cells=2, min_window_cells=6)
+
+
+def test_fix_carries_its_velocity_misregistration():
+    """A profile laid by an INS whose velocity is wrong by dv: point k is off by
+    dp_N - (N - 1 - k) dt dv, so the best shift does not return dp_N but dp_N - L dv, L the
+    information-weighted profile age; the fix says so (H_vel = -L), and the residual INS
+    minus fix matches dp_N + H_vel dv to the map's nonlinearity over the shear (bilinear
+    patches: 0.6 m measured here, tolerance 1.5 m), while ignoring dv would be off by
+    |L dv| (15.7 m measured; asserted > 10 m)."""
+    from tanjax.tan import Profile
+
+    row, col = track()
+    dt = 1.0
+    dp = np.array([40.0, -25.0])  # m, N/E error at the last point
+    dv = np.array([0.6, -0.5])  # m/s
+    age = (N - 1 - np.arange(N))[:, None] * dt
+    err = dp[None] - age * dv[None]  # INS minus truth at each point (m)
+    lat, lon = geo(ROUGH, row + err[:, 0] / CELL_M, col + err[:, 1] / CELL_M)
+    h = truth_heights(ROUGH, row, col)
+    prof = Profile(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(h), jnp.asarray(N, jnp.int32), jnp.asarray(0))
+    P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 1.0, 1.0]))
+    fix = jax.jit(tercom_fix, static_argnums=2)(ROUGH, prof, PARAMS, P_pv[:2, :2], P_pv, dt)
+    assert bool(fix.accepted)
+    residual = np.asarray(earth.geodetic_to_ned_offset(fix.lat, fix.lon, 0.0, lat[-1], lon[-1], 0.0))[:2]
+    model = dp + np.asarray(fix.H_vel)[:2] @ dv
+    shear = np.linalg.norm(residual - dp)
+    assert shear > 10.0, shear
+    assert np.linalg.norm(residual - model) < 1.5, (residual, model)
+    # the D row: the map height at a fix L dv off is g^T L dv off (g the last point's gradient)
+    np.testing.assert_allclose(
+        np.asarray(fix.H_vel)[2],
+        -np.asarray(fix.H_vel)[:2].T @ np.asarray(terrain.gradient(ROUGH, fix.lat, fix.lon)[0]),
+        rtol=1e-9,
+    )
+
+
+def test_integrity_monitor_reopens_after_gate_only_failures():
+    """`monitor` counts fixes that pass every check but the gate; the third in a row
+    (reacquire_after = 3) re-opens the search and restarts the count; an accepted fix, or
+    one failing another check, does not count (accepted ends the run)."""
+    from typing import NamedTuple
+
+    from tanjax.tan import TercomChecks, monitor
+
+    class Fix(NamedTuple):
+        checks: TercomChecks
+        accepted: jax.Array
+
+    def fix(in_gate, unique=True):
+        c = TercomChecks(*(jnp.asarray(x) for x in (True, True, True, unique, True, True, in_gate)))
+        return Fix(c, jnp.asarray(in_gate and unique))
+
+    params = PARAMS._replace(reacquire_after=3)
+    prof = profile_init(params)
+    seq = [fix(False), fix(False), fix(False, unique=False), fix(False), fix(False), fix(True), fix(False)]
+    reopened, misses = [], []
+    for f in seq:
+        prof, reopen = monitor(prof, f, params, jnp.asarray(True))
+        reopened.append(bool(reopen))
+        misses.append(int(prof.misses))
+    assert reopened == [False, False, False, True, False, False, False]
+    assert misses == [1, 2, 2, 0, 1, 0, 1]
+    never = PARAMS._replace(reacquire_after=0)
+    prof = profile_init(never)
+    for f in seq:
+        prof, reopen = monitor(prof, f, never, jnp.asarray(True))
+        assert not bool(reopen)
