@@ -131,7 +131,15 @@ class TercomConfig:
     )
     subcell: bool = field(default=True, metadata={"doc": "Gauss-Newton sub-cell refinement"})
     fix_sigma_floor_m: float = field(
-        default=5.0, metadata={"min": 0.0, "doc": "1-sigma added in quadrature to the fix noise, N and E"}
+        default=2.0,
+        metadata={
+            "min": 0.0,
+            "doc": "1-sigma added in quadrature to the fix noise, N and E: the fix error the "
+            "curvature form does not explain (measured with experiments/consistency.py: the "
+            "accepted fixes' NIS is 4.7 at 2 m and 1.0 at 5 m on the quickstart's real map, 1.2 "
+            "and 0.4 on Terrain 2; at 2 m the filter's (e/sigma)^2 N/E is 0.9-1.1 there with "
+            "the overlap inflation, at 5 m 0.4-0.6)",
+        },
     )
     surface_covariance: bool = field(
         default=False,
