@@ -125,7 +125,9 @@ def cmd_report(args):
     loaded = [io.read_summary(p) for p in args.results]
     rows = [(str(p), s) for p, s in zip(args.results, loaded)]
     print(report.csv(rows) if args.csv else report.table(rows))
-    if not args.csv:
+    if not args.csv:  # the consistency of the filter over the window, all tracks; then the provenance
+        print()
+        print(report.consistency_table([(str(p), report.consistency_of(io.read_results(p))) for p in args.results]))
         print()
         for p in args.results:
             print(provenance.line(p, io.read_provenance(p)))

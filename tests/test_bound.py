@@ -30,9 +30,9 @@ def _numpy_bound(shared, params, schedule, gradient, terrain_var):
     of the filter's own models at the truth and H = -gradient for the terrain samples."""
     flat = jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + a.shape[3:]), shared.epochs)
     fp, shape = params.filter, schedule.epoch
-    P = np.diag(np.asarray(fp.init_sigma) ** 2)
+    start = filt.init_estimate(jax.random.PRNGKey(0), shared.nav0, fp._replace(draw_initial_errors=jnp.asarray(False)))
+    P = np.asarray(start.P)  # P0 = diag(init_sigma^2), the baro scale factor at the initial height in state 17
     out = []
-    zero = jnp.zeros(3)
     for k in range(flat.epoch.shape[0]):
         tr = jax.tree.map(lambda a, k=k: a[k], flat.truth)
         nav = ins.NavState(tr.lat, tr.lon, tr.h, tr.v_ned, tr.C_bn)
@@ -40,7 +40,7 @@ def _numpy_bound(shared, params, schedule, gradient, terrain_var):
         phi, q = filt.transition(nav, imu[:, :3].mean(0), imu[:, 3:].mean(0), shape.dt_epoch, fp.noise)
         phi, q = np.asarray(phi), np.asarray(q)
         P = phi @ P @ phi.T + q
-        est = filt.Estimate(nav, zero, zero, jnp.zeros(2), jnp.asarray(P))
+        est = start._replace(nav=nav, P=jnp.asarray(P))
         rows = []
         if flat.aids.baro[k]:
             lin = filt.baro_model(est, tr.h, fp)

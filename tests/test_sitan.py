@@ -30,14 +30,16 @@ def _map(heights):
 
 def _estimate(lat, lon, P):
     nav = ins.NavState(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(400.0), jnp.array([0.0, 20.0, 0.0]), jnp.eye(3))
-    return filt.Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P)
+    return filt.init_estimate(jax.random.PRNGKey(0), nav, FP._replace(draw_initial_errors=jnp.asarray(False)))._replace(
+        P=P
+    )
 
 
 def test_tracking_update_on_a_plane_is_the_linear_kalman_update():
     slope = np.array([0.04, -0.07])
     m = _map(terrain.plane_heights((N, N), CELL, *slope))
     lat, lon = (float(x) for x in map_centre(m))
-    P = jnp.diag(jnp.asarray(np.r_[40.0**2, 25.0**2, np.full(15, 0.01)]))
+    P = jnp.diag(jnp.asarray(np.r_[40.0**2, 25.0**2, np.full(filt.N_STATES - 2, 0.01)]))
     plane = sitan.plane_fit(m, lat, lon, P[:2, :2], PARAMS)
     # The plane is its own least-squares plane and bilinear interpolant: slope, height and
     # a zero fit residual to round-off (heights of ~400 m: 1e-12 relative).
@@ -45,12 +47,12 @@ def test_tracking_update_on_a_plane_is_the_linear_kalman_update():
     np.testing.assert_allclose(plane.height, float(terrain.height(m, lat, lon)[0]), rtol=1e-12)
     assert float(plane.residual_var) < 1e-18
     z = float(plane.height) - 3.0  # the terrain reads 3 m lower: the estimate is uphill of the truth
-    lin = sitan.tracking_measurement(plane, z, 17, PARAMS)
+    lin = sitan.tracking_measurement(plane, z, filt.N_STATES, PARAMS)
     est, info = filt.error_update(_estimate(lat, lon, P), lin, True, FP)
     assert bool(info.accepted)
     # The linear Kalman update with H = (g_N, g_E, 1, 0, ...), R = sigma^2 + sigma_fit^2, residual
     # a - z (NumPy, standard form; the filter's Joseph form agrees to round-off).
-    H = np.r_[np.asarray(plane.slope), 1.0, np.zeros(14)]
+    H = np.r_[np.asarray(plane.slope), 1.0, np.zeros(filt.N_STATES - 3)]
     Pn = np.asarray(P)
     S = H @ Pn @ H + PARAMS.measurement_var + float(plane.residual_var)
     K = Pn @ H / S

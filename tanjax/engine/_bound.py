@@ -90,9 +90,8 @@ def _bound(shared: Shared, params: Params, schedule: Schedule, ground):
     shape = schedule.epoch
     terrain_var = terrain_variance(shared, params, ground) if shape.terrain else jnp.zeros(())
     by_output = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), shared.epochs)  # [B O, E, ...]
-    zero = jnp.zeros(3)
-    P0 = jnp.diag(params.filter.init_sigma**2)
-    est = filt.Estimate(shared.nav0, zero, zero, jnp.zeros(2), P0)
+    prior = params.filter._replace(draw_initial_errors=jnp.asarray(False))  # the truth, with P0
+    est = filt.init_estimate(jax.random.PRNGKey(0), shared.nav0, prior)
     step = lambda e, inputs: (bound_epoch(e, inputs, params, shape, ground, terrain_var), None)
 
     def _output(e, inputs):

@@ -34,6 +34,8 @@ class TrackOutput(NamedTuple):
     fix_accepted: np.ndarray  # [N, B] bool
     fix_err: np.ndarray  # [N, B, 2] fix minus truth, N/E (m); NaN where no fix
     fix_checks: np.ndarray  # [N, B, 7] the TERCOM acceptance checks (tan.TercomChecks order)
+    fix_nis: np.ndarray  # [N, B] e^T R^-1 e of a used fix against its own model; NaN otherwise
+    fix_reacquired: np.ndarray  # [N, B] bool: the integrity monitor re-opened the search
 
 
 def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
@@ -47,7 +49,14 @@ def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
 
     record = EpochRecord(*(flat(a) for a in blocks.record))
     fix = blocks.fix
-    return TrackOutput(**record._asdict(), fix_accepted=fix.accepted, fix_err=fix.error, fix_checks=fix.checks)
+    return TrackOutput(
+        **record._asdict(),
+        fix_accepted=fix.accepted,
+        fix_err=fix.error,
+        fix_checks=fix.checks,
+        fix_nis=fix.nis,
+        fix_reacquired=fix.reacquired,
+    )
 
 
 class Programs(NamedTuple):

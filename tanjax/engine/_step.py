@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from tanjax import earth, ins, sensors
 from tanjax import filter as filt
 from tanjax.engine._schedule import EpochInputs, EpochShape, Schedule, Shared, TruthSample
-from tanjax.engine._tan import N_CHECKS, FixRecord, Sample, method_of
+from tanjax.engine._tan import FixRecord, Sample, method_of, no_fix
 from tanjax.rotations import dot3, mat3, rotvec_log
 from tanjax.terrain import TerrainMap
 
@@ -180,9 +180,9 @@ def _aid_gps(est, gps, inputs: EpochInputs, key, params: Params, shape):
 
 
 def _ground(est, h_baro, params: Params):
-    """The terrain height under the vehicle: the baro reading, its first-order lag removed
-    (it reads h - tau dh/dt = h + tau v_D), minus the sensor height."""
-    return h_baro - params.baro.delay_tau * est.nav.v_ned[2] - params.sensor_height_m
+    """The terrain height under the vehicle: the baro reading, its lag and estimated error
+    removed (`filt.baro_altitude`), minus the sensor height."""
+    return filt.baro_altitude(est, h_baro) - params.sensor_height_m
 
 
 def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape, method):
@@ -234,9 +234,9 @@ def block_step(state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Pa
 
     state, record = jax.lax.scan(_output, state, epochs)
     if not schedule.epoch.terrain:
-        none = FixRecord(accepted=jnp.zeros((), bool), error=jnp.full(2, jnp.nan), checks=jnp.zeros(N_CHECKS, bool))
-        return state, BlockOutput(record, none)
+        return state, BlockOutput(record, no_fix())
     truth = jax.tree.map(lambda a: a[-1, -1], epochs.truth)
     enabled = at(shared.fix_enabled)
-    tan_state, est, fix = method_of(method).fix(method, state.tan, state.estimate, truth, enabled, params)
+    sample_dt = schedule.epochs_per_sample * schedule.epoch.dt_epoch
+    tan_state, est, fix = method_of(method).fix(method, state.tan, state.estimate, truth, enabled, params, sample_dt)
     return state._replace(estimate=est, tan=tan_state), BlockOutput(record, fix)

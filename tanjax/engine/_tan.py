@@ -7,8 +7,9 @@ program. Each has three pure per-track functions, registered in `METHODS`:
     init(method, est) -> state                   its state at t = 0 (TrackState.tan)
     sample(method, state, s: Sample, params) -> (state, est)
                                                  every filter epoch (s.on: a terrain sample)
-    fix(method, state, est, truth, enabled, params) -> (state, est, FixRecord)
-                                                 at the end of every block
+    fix(method, state, est, truth, enabled, params, sample_dt) -> (state, est, FixRecord)
+                                                 at the end of every block (sample_dt:
+                                                 the time between terrain samples)
 
 so adding a method is one more entry here, its config section and its module in tanjax/tan.
 """
@@ -21,6 +22,8 @@ import jax.numpy as jnp
 from tanjax import earth, tan
 from tanjax import filter as filt
 from tanjax.engine._schedule import TruthSample
+
+N_CHECKS = len(tan.TercomChecks._fields)
 
 
 class Sample(NamedTuple):
@@ -40,9 +43,14 @@ class FixRecord(NamedTuple):
     accepted: jax.Array  # bool: used by the filter
     error: jax.Array  # [2] fix minus truth, N/E (m); NaN where no fix was used
     checks: jax.Array  # [7] acceptance checks (tan.TercomChecks order; each method says what it puts there)
+    nis: jax.Array  # e^T R^-1 e of a used fix against its own model (TERCOM: tan.fix_nis); NaN otherwise
+    reacquired: jax.Array  # bool: the integrity monitor re-opened the search
 
 
-N_CHECKS = len(tan.TercomChecks._fields)
+def no_fix() -> FixRecord:
+    """The record of a block without a fix attempt."""
+    no = jnp.zeros((), bool)
+    return FixRecord(no, jnp.full(2, jnp.nan), jnp.zeros(N_CHECKS, bool), jnp.full((), jnp.nan), no)
 
 
 def _where(on, new, old):
@@ -69,19 +77,35 @@ def _tercom_sample(method, profile, s: Sample, params):
     return _where(s.on, pushed, profile), est
 
 
-def _tercom_fix(method, profile, est, truth, enabled, params):
-    """The TERCOM fix of the profile, N/E or (height_fix) N/E/D."""
-    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2])
+_POS_VEL_NE = jnp.array([0, 1, 3, 4])  # position and velocity N/E: the fix's misregistration
+
+
+def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
+    """The TERCOM fix of the profile, N/E or (height_fix) N/E/D, with its sensitivity to the
+    velocity error over the profile; then the integrity monitor, which re-opens the search
+    (widens the filter's N/E covariance) after a run of fixes refused by the gate alone."""
+    ne = _POS_VEL_NE
+    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
     nav_prior = est.nav
     if method.height_fix:  # N/E/D fix: the vertical channel from the map
-        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m)
+        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel)
         est, info = filt.update_position_fix(est, fix3, params.filter, enabled & fix.accepted & fix.height_accepted)
     else:
         est, info = filt.update_position_fix(est, fix, params.filter, enabled & fix.accepted)
     profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
+    profile, reopen = tan.monitor(profile, fix, method, enabled)
+    est = filt.widen_position(est, jnp.outer(fix.offset, fix.offset), reopen)
     used = info.accepted & enabled & fix.accepted
-    error = jnp.where(used, _fix_error(truth, fix.lat, fix.lon), jnp.nan)
-    return profile, est, FixRecord(accepted=used, error=error, checks=jnp.stack(fix.checks) & enabled)
+    error = _fix_error(truth, fix.lat, fix.lon)
+    nis = tan.fix_nis(fix, error, nav_prior.v_ned[:2] - truth.v_ned[:2])
+    record = FixRecord(
+        accepted=used,
+        error=jnp.where(used, error, jnp.nan),
+        checks=jnp.stack(fix.checks) & enabled,
+        nis=jnp.where(used, nis, jnp.nan),
+        reacquired=reopen & enabled,
+    )
+    return profile, est, record
 
 
 # --- the point-mass filter ---------------------------------------------------------------
@@ -133,7 +157,7 @@ def _pmf_sample(method, pmf: PmfTrack, s: Sample, params):
     return jax.lax.cond(s.on, _sample, lambda pmf: pmf, pmf), s.estimate
 
 
-def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params):
+def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
     """The point-mass filter's information gain as a N/E fix; once the filter takes it, the
     grid restarts from the filter's posterior (so no information is handed twice), keeping
     the baro bias. The checks in TERCOM's slots: full = set up, unique = unimodal,
@@ -146,7 +170,8 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params):
     yes = jnp.ones((), bool)
     checks = jnp.stack([pmf.active, yes, yes, fix.unimodal, yes, fix.gain_pd, used]) & enabled
     error = jnp.where(used, _fix_error(truth, fix.lat, fix.lon), jnp.nan)
-    return _where(used, restart, pmf), est, FixRecord(used, error, checks)
+    nis = jnp.full((), jnp.nan)
+    return _where(used, restart, pmf), est, FixRecord(used, error, checks, nis, jnp.zeros((), bool))
 
 
 # --- SITAN -------------------------------------------------------------------------------
@@ -210,7 +235,7 @@ def _sitan_sample(method, st: SitanTrack, s: Sample, params):
     return jax.lax.cond(s.on, _sample, lambda st: (st, est), st)
 
 
-def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params):
+def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
     """At a block end: acquiring, the bank's collapse test, and on a collapse its information
     gain as a N/E fix, after which SITAN tracks; tracking, a lost lock (the windowed NIS)
     re-opens the search (reopen_sigma_m added to the filter's position sigma) and re-seeds
@@ -233,7 +258,7 @@ def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params):
     yes = jnp.ones((), bool)
     checks = jnp.stack([acquiring, ~lost, yes, bank_fix.collapsed, yes, bank_fix.collapsed, used]) & enabled
     error = jnp.where(used, _fix_error(truth, lat, lon), jnp.nan)
-    return st, est, FixRecord(used, error, checks)
+    return st, est, FixRecord(used, error, checks, jnp.full((), jnp.nan), lost)
 
 
 class Method(NamedTuple):

@@ -63,11 +63,21 @@ class FilterConfig:
     baro_vertical_only: bool = field(
         default=False,
         metadata={
-            "doc": "the barometer corrects only the vertical channel (down position and velocity). "
+            "doc": "the barometer corrects only the vertical channel (down position and velocity, "
+            "and the barometer error state). "
             "Its bias, scale-factor and atmospheric errors are slow; taken as white noise "
             "they make the full update overconfident in the tilt and horizontal velocity "
             "it observes through the vertical channel, but that information is real, and "
             "the full update converges more TERCOM tracks (see the Table 2 notes)"
+        },
+    )
+    baro_bias_state: bool = field(
+        default=True,
+        metadata={
+            "doc": "the barometer's bias, atmospheric and scale-factor errors as one error "
+            "state (random constant + the atmospheric Gauss-Markov drive, as bias_model says), "
+            "observable through TERCOM's map heights; false: the paper's 17-state filter, "
+            "which takes them as white noise"
         },
     )
     baro_sigma_m: float = field(
@@ -104,7 +114,7 @@ class FilterConfig:
 class FilterParams(NamedTuple):
     """SI parameters of the filter (a pytree of arrays, shared by all tracks)."""
 
-    init_sigma: jax.Array  # [17] initial 1-sigma of the error state
+    init_sigma: jax.Array  # [18] initial 1-sigma of the error state
     draw_initial_errors: jax.Array  # () bool
     noise: ProcessNoise
     odometer_sigma: jax.Array  # () m/s, white noise
@@ -112,8 +122,9 @@ class FilterParams(NamedTuple):
     nonholonomic_sigma: jax.Array  # () m/s
     baro_sigma: jax.Array  # () m, height-independent part of the baro error
     baro_scale_sigma: jax.Array  # () -, baro scale-factor error (R grows with (sigma h)^2)
-    baro_delay_tau: jax.Array  # () s, baro lag: the sensor reads h + tau v_D
-    baro_gain_mask: jax.Array  # [17] bool, states the baro update may correct
+    baro_state_scale_sigma: jax.Array  # () -, scale factor in the baro error state (0: none)
+    baro_delay_tau: jax.Array  # () s, baro first-order lag time constant
+    baro_gain_mask: jax.Array  # [18] bool, states the baro update may correct
     pseudorange_sigma: jax.Array  # () m
     gate_threshold: jax.Array  # [MAX_GATE_ROWS + 1] chi2 quantile per number of rows
 
@@ -125,14 +136,14 @@ def gate_thresholds(probability):
     return jnp.asarray(t if probability < 1.0 else np.full(m.shape, np.inf))
 
 
-def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw, sensor):
-    """(initial sigma, tau, driving PSD) of one IMU bias state from the sensor model:
-    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau); `sensor`
-    ("accel" / "gyro") names the config keys in the error."""
+def _bias_state(model, turn_on, gm_sigma, gm_tau, rrw, tau_key):
+    """(initial sigma, tau, driving PSD) of one bias state from the sensor model:
+    b = turn-on (random walk of density rrw) + Gauss-Markov (gm_sigma, gm_tau); `tau_key`
+    (e.g. "imu.accel_gm_tau_s") names the time constant's config key in the error."""
     sigma = math.hypot(turn_on, gm_sigma)
     if (model == "gauss_markov" or gm_sigma > 0) and not gm_tau > 0:
-        why = "filter.bias_model = 'gauss_markov'" if model == "gauss_markov" else f"a {sensor} Gauss-Markov sigma > 0"
-        raise ValueError(f"imu.{sensor}_gm_tau_s = {gm_tau:g}: with {why} the filter needs a time constant > 0")
+        why = "filter.bias_model = 'gauss_markov'" if model == "gauss_markov" else "a Gauss-Markov sigma > 0"
+        raise ValueError(f"{tau_key} = {gm_tau:g}: with {why} the filter needs a time constant > 0")
     if model == "gauss_markov":
         return sigma, gm_tau, 2.0 * sigma**2 / gm_tau + rrw**2
     return sigma, math.inf, (2.0 * gm_sigma**2 / gm_tau if gm_sigma > 0 else 0.0) + rrw**2
@@ -143,7 +154,8 @@ class NoiseModel(NamedTuple):
 
     accel_bias: tuple  # (initial sigma, tau, driving PSD)
     gyro_bias: tuple
-    baro: tuple  # (sigma, scale-factor sigma)
+    baro_bias: tuple  # state 17: (initial sigma, tau, driving PSD, scale-factor sigma); zeros without it
+    baro: tuple  # the baro update's (sigma, scale-factor sigma)
     odometer: tuple  # (sigma, scale-factor sigma)
     pseudorange_sigma: float
 
@@ -153,12 +165,25 @@ def noise_model(cfg: FilterConfig, imu, baro, odo, gps) -> NoiseModel:
     and [filter] (see `filter_params`); pure Python, so configs are checked with it before
     anything runs. Raises ValueError, naming the config keys, where a time constant the
     filter divides by is 0 or a measurement it uses would have no noise."""
-    accel = _bias_state(cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "accel")
-    gyro = _bias_state(cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "gyro")
+    accel = _bias_state(
+        cfg.bias_model, imu.accel_bias, imu.accel_gm_sigma, imu.accel_gm_tau, imu.accel_rrw, "imu.accel_gm_tau_s"
+    )
+    gyro = _bias_state(
+        cfg.bias_model, imu.gyro_bias, imu.gyro_gm_sigma, imu.gyro_gm_tau, imu.gyro_rrw, "imu.gyro_gm_tau_s"
+    )
+    if cfg.baro_bias_state:
+        b_sig, b_tau, b_psd = _bias_state(
+            cfg.bias_model, baro.bias_sigma, baro.atmospheric_sigma, baro.atmospheric_tau, 0.0, "baro.atmospheric_tau_s"
+        )
+        baro_state = (b_sig, b_tau, b_psd, baro.scale_factor_sigma)
+    else:  # the paper's 17-state form: state 17 never moves
+        baro_state = (0.0, math.inf, 0.0, 0.0)
     if not gps.clock_drift_tau > 0:
         raise ValueError(f"gps.clock_drift_tau_s = {gps.clock_drift_tau:g}: the filter's clock model needs tau > 0")
     if cfg.baro_sigma_m > 0:
         baro_sigma, baro_scale = cfg.baro_sigma_m, 0.0
+    elif cfg.baro_bias_state:
+        baro_sigma, baro_scale = baro.noise_sigma, 0.0
     else:
         baro_sigma = math.sqrt(baro.noise_sigma**2 + baro.bias_sigma**2 + baro.atmospheric_sigma**2)
         baro_scale = baro.scale_factor_sigma
@@ -177,7 +202,7 @@ def noise_model(cfg: FilterConfig, imu, baro, odo, gps) -> NoiseModel:
                 f"filter.{key} = {getattr(cfg, key):g}: the sensor model has no noise ({sensor} = 0), "
                 f"so the filter needs filter.{key} > 0"
             )
-    return NoiseModel(accel, gyro, (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma)
+    return NoiseModel(accel, gyro, baro_state, (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma)
 
 
 def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
@@ -185,16 +210,19 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     BaroParams, OdometerParams, GpsParams of `tanjax.sensors`).
 
     Measurement noise: the odometer's white noise and scale factor (R = sigma^2 +
-    (sigma_s v)^2); the barometer's white noise, bias and atmospheric error added in
-    variance, its scale factor as (sigma_sf h)^2, its device lag as a deterministic
-    tau_dy v_D in the predicted reading; the pseudorange code noise and lumped range error
-    added in variance. The time-correlated parts (baro bias and atmosphere, odometer scale
-    factor, lumped range errors) are treated as white at the filter rate, so a long run
-    averages them down and becomes overconfident in the aided components (height with
-    baro, position with GPS); with white-only sensors the filter is consistent.
+    (sigma_s v)^2); the barometer's white noise, its device lag in the predicted reading
+    (`BaroEstimate`), and its bias, atmospheric and scale-factor errors either as error
+    state 17 (`baro_bias_state`: P0 = bias^2 + atm^2 + (sf h0)^2, driven by the atmospheric
+    Gauss-Markov noise and by sf^2 v_D^2 dt per epoch) or, in the paper's 17-state form, as
+    white noise (bias and atmosphere added in variance, (sigma_sf h)^2); the pseudorange
+    code noise and lumped range error added in variance. The time-correlated parts taken
+    as white (odometer scale factor, lumped range errors, and the baro errors without
+    the state) are averaged down by a long run, which becomes overconfident in the aided
+    components; with white-only sensors the filter is consistent.
     """
     m = noise_model(cfg, imu, baro, odo, gps)
     (a_sig, a_tau, a_psd), (g_sig, g_tau, g_psd) = m.accel_bias, m.gyro_bias
+    b_sig, b_tau, b_psd, state_scale = m.baro_bias
     (baro_sigma, baro_scale), (odo_sigma, odo_scale), pr_sigma = m.baro, m.odometer, m.pseudorange_sigma
     p, t, hd = cfg.init_pos_sigma_m, cfg.init_att_sigma_deg * DEG, cfg.init_heading_sigma_deg * DEG
     init_sigma = np.array(
@@ -203,7 +231,7 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         + [t, t, hd]
         + [a_sig] * 3
         + [g_sig] * 3
-        + [gps.clock_bias_sigma, gps.clock_drift_sigma]
+        + [gps.clock_bias_sigma, gps.clock_drift_sigma, b_sig]
     )
     three = lambda x: jnp.full(3, x, dtype=jnp.float64)
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
@@ -217,6 +245,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         clock_drift_tau=f64(gps.clock_drift_tau),
         clock_bias_psd=f64(gps.clock_phase_psd * cfg.clock_psd_factor),
         clock_drift_psd=f64(2.0 * gps.clock_drift_sigma**2 / gps.clock_drift_tau * cfg.clock_psd_factor),
+        baro_bias_tau=f64(b_tau),
+        baro_bias_psd=f64(b_psd),
+        baro_scale_var=f64(state_scale**2 / cfg.rate_hz),
     )
     return FilterParams(
         init_sigma=jnp.asarray(init_sigma),
@@ -227,8 +258,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         nonholonomic_sigma=f64(cfg.nonholonomic_sigma_mps),
         baro_sigma=f64(baro_sigma),
         baro_scale_sigma=f64(baro_scale),
+        baro_state_scale_sigma=f64(state_scale),
         baro_delay_tau=f64(baro.delay_tau),
-        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5)) | (not cfg.baro_vertical_only)),
+        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5, 17)) | (not cfg.baro_vertical_only)),
         pseudorange_sigma=f64(pr_sigma),
         gate_threshold=gate_thresholds(cfg.gate_probability),
     )
