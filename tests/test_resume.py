@@ -129,7 +129,7 @@ def test_provenance_is_recorded_and_reported(killed_and_resumed, capsys):
 
 
 def test_truth_hash_matches_the_truth_file(small_config_path, small_truth, tmp_path):
-    truth, terrain_map = small_truth
+    truth = small_truth.truth
     path = tmp_path / "t.h5"
     io.write_truth(path, truth)
     with h5py.File(path, "r") as f:
