@@ -1,6 +1,6 @@
 """The posterior Cramér–Rao bound (`engine.posterior_bound`): a plane gives the covariance of
-a linear Kalman filter with the plane's gradient as H, flat ground gives no terrain
-information, and the engine's errors never beat the bound."""
+a linear Kalman filter with the plane's gradient in H, flat ground gives no horizontal
+terrain information, and the engine's errors never beat the bound."""
 
 import jax
 import jax.numpy as jnp
@@ -27,7 +27,8 @@ def _with_heights(params, heights):
 def _numpy_bound(shared, params, schedule, gradient, terrain_var):
     """The recursion written out: P <- Phi P Phi^T + Q, then per measurement row
     P <- P - P h h^T P / (h^T P h + r) (the standard form, not Joseph), with Phi, Q, H and R
-    of the filter's own models at the truth and H = -gradient for the terrain samples."""
+    of the filter's own models at the truth and H = (gradient, 1) on N/E/D for the terrain
+    samples (zero clearance)."""
     flat = jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + a.shape[3:]), shared.epochs)
     fp, shape = params.filter, schedule.epoch
     start = filt.init_estimate(jax.random.PRNGKey(0), shared.nav0, fp._replace(draw_initial_errors=jnp.asarray(False)))
@@ -50,7 +51,7 @@ def _numpy_bound(shared, params, schedule, gradient, terrain_var):
             rows.append((np.asarray(lin.H)[0], float(lin.R[0])))
         if flat.aids.terrain_sample[k]:
             h = np.zeros(P.shape[0])
-            h[:2] = -gradient[k]
+            h[:2], h[2] = gradient[k], 1.0
             rows.append((h, terrain_var))
         for h, r in rows:
             u = P @ h
@@ -87,14 +88,18 @@ def test_bound_on_a_plane_is_the_linear_kalman_filter_with_its_gradient(compiled
     assert got[-1, 0] < 0.5 * flat_ground.pos_sigma[-1, 0]
 
 
-def test_bound_on_flat_ground_is_the_unaided_bound(compiled):
+def test_bound_on_flat_ground_has_no_horizontal_terrain_information(compiled):
+    """Level ground tells the vehicle its height (zero clearance) but nothing of where it is:
+    the N/E bound is the bound without terrain aiding, up to the weak coupling of the
+    vertical channel into the horizontal one (measured 1.6e-4 relative; 1e-3 allowed), while
+    the down bound falls from the barometer's metres to below 1 m."""
     shared, params, schedule = compiled
     flat = _with_heights(params, np.full(params.terrain.heights.shape, 400.0))
     got = engine.posterior_bound(shared, flat, schedule, flat.terrain)
     off = schedule._replace(epoch=schedule.epoch._replace(terrain=False))
     unaided = engine.posterior_bound(shared, flat, off, flat.terrain)
-    for a, b in zip(got, unaided):
-        np.testing.assert_array_equal(a, b)  # H = 0: the terrain update changes nothing
+    np.testing.assert_allclose(got.pos_sigma[:, :2], unaided.pos_sigma[:, :2], rtol=1e-3)
+    assert got.pos_sigma[-1, 2] < 1.0 < unaided.pos_sigma[-1, 2]
 
 
 def test_engine_errors_are_not_below_the_bound(small_config, small_truth):

@@ -7,12 +7,14 @@ measurements z_k = h_k(x_k) + v_k, v_k ~ N(0, R_k), the information matrix obeys
 
 and any estimator's error covariance is >= J^-1. Here x is the filter's error state, with
 the filter's own model: Phi and Q of `filter.predict` and the H and R of its aids
-(`filter.<aid>_model`), every one evaluated at the truth. A terrain sample measures the
-ground height under the vehicle, h_ground(true position) + baro noise: H = -(dh/dN, dh/dE)
-on the position error (the bicubic gradient of the ground the truth drives on), R = the
-barometer's white noise^2 + the mean square of the map's error at the route's samples, the
-ground (bicubic) minus the navigation map (bilinear, as the navigator samples it): its
-representation error and, with a map error, its height error (taken as white).
+(`filter.<aid>_model`), every one evaluated at the truth. A terrain sample is the land
+vehicle's zero clearance: its height minus the sensor height is the ground's under it,
+h - s = h_ground(N, E) + e, so the sample ties the height error to the position error
+through the slope: H = (dh/dN, dh/dE, 1) on the N/E/D position error (the bicubic gradient
+of the ground the truth drives on), R = the barometer's white noise^2 (the resolution of a
+height) + the mean square of the map's error at the route's samples, the ground (bicubic)
+minus the navigation map (bilinear, as the navigator samples it): its representation error
+and, with a map error, its height error (taken as white).
 The expectation over the Monte Carlo truths is a single term: every track of a run drives
 the one truth trajectory, and H depends on the truth alone, so the bound is one recursion
 per run, run here in covariance form P = J^-1 with the filter's own sequential Joseph update
@@ -61,7 +63,8 @@ def terrain_variance(shared: Shared, params: Params, ground):
 
 def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: EpochShape, ground, terrain_var):
     """One filter epoch of the bound: the filter's prediction and aids, linearised at the
-    truth, and the terrain sample's information. `est` carries P; its nav is the truth."""
+    truth, and the terrain sample's zero-clearance information. `est` carries P; its nav is
+    the truth."""
     truth, aids = inputs.truth, inputs.aids
     nav = ins.NavState(truth.lat, truth.lon, truth.h, truth.v_ned, truth.C_bn)
     f_mean, w_mean = jnp.mean(inputs.imu[:, :3], axis=0), jnp.mean(inputs.imu[:, 3:], axis=0)
@@ -79,7 +82,7 @@ def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: 
         est = _condition(est, filt.pseudorange_model(est, meas, fp), aids.gps, params)
     if shape.terrain:
         g, _ = terrain.gradient_bicubic(ground, truth.lat, truth.lon)
-        H = jnp.zeros((1, est.P.shape[0])).at[0, :2].set(-g)
+        H = jnp.zeros((1, est.P.shape[0])).at[0, :2].set(g).at[0, 2].set(1.0)
         lin = filt.Linearized(jnp.zeros(1), H, jnp.reshape(terrain_var, (1,)), jnp.ones(1, bool))
         est = _condition(est, lin, aids.terrain_sample, params)
     return est
