@@ -62,7 +62,8 @@ class SensorStates(NamedTuple):
 class PmfTrack(NamedTuple):
     """One track's point-mass filter: the grid, and what has accumulated since its last
     sample: the INS's strapdown displacement (rad), the growth of the filter's position
-    covariance by its predictions (m^2), the time (s); active once the grid was set up."""
+    covariance by its predictions (m^2), the time (s); active once the grid was set up;
+    lag: the baro's lag error as the INS's climb predicts it (m)."""
 
     grid: tan.PmfState
     dlat: jax.Array
@@ -70,6 +71,7 @@ class PmfTrack(NamedTuple):
     q: jax.Array  # [2, 2]
     dt: jax.Array
     active: jax.Array
+    lag: jax.Array
 
 
 class TrackState(NamedTuple):
@@ -121,7 +123,7 @@ def _pmf_start(est: filt.Estimate, pmf_params, grid=None) -> PmfTrack:
     bias = {} if grid is None else dict(zip(("bias_mean", "bias_var"), tan.pmf_moments(grid)[3:]))
     start = tan.pmf_init(est.nav.lat, est.nav.lon, est.P[:2, :2], pmf_params, **bias)
     zero = jnp.zeros(())
-    return PmfTrack(start, zero, zero, jnp.zeros((2, 2)), zero, jnp.zeros((), bool))
+    return PmfTrack(start, zero, zero, jnp.zeros((2, 2)), zero, jnp.zeros((), bool), zero)
 
 
 def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, tercom_params, pmf_params=None) -> TrackState:
@@ -232,22 +234,34 @@ def _pmf_sample(pmf: PmfTrack, start, predicted, est, h_baro, inputs: EpochInput
     corrections excluded: the grid holds absolute positions) and the growth of the filter's
     position covariance by its prediction; at a sample epoch, predict the grid with them,
     update it with the terrain sample and regrid (the first sample sets it up from the
-    filter instead of predicting). The sample test is shared by all tracks: a real branch."""
+    filter instead of predicting). The sample test is shared by all tracks: a real branch.
+
+    The terrain sample removes the baro's lag with the sensor's own discrete lag model
+    (`sensors.baro_measure`) run on the INS's strapdown climb over each epoch,
+    e <- phi e - tau (1 - phi) dh / dt, phi = exp(-dt / tau), instead of TERCOM's
+    first-order tau v_D: at a 1 Hz filter that one leaves about half a sample of along-track
+    lag (noiseless, on the small test scenario at 30 m/s: ground - terrain 3.9 m rms, best
+    matched 0.5 s late), which the PMF's sharper posterior turns into an along-track bias."""
+    tau, dt = params.baro.delay_tau, shape.dt_epoch
+    phi = jnp.exp(-dt / jnp.maximum(tau, 1e-9))
+    climb = (predicted.nav.h - start.nav.h) / dt  # the strapdown's mean dh/dt over the epoch
     pmf = pmf._replace(
         dlat=pmf.dlat + predicted.nav.lat - start.nav.lat,
         dlon=pmf.dlon + predicted.nav.lon - start.nav.lon,
         q=pmf.q + predicted.P[:2, :2] - start.P[:2, :2],
-        dt=pmf.dt + shape.dt_epoch,
+        dt=pmf.dt + dt,
+        lag=phi * pmf.lag - tau * climb * (1.0 - phi),
     )
+    ground = h_baro - pmf.lag - params.sensor_height_m
 
     def _sample(pmf):
         moved = tan.pmf_predict(pmf.grid, pmf.dlat, pmf.dlon, pmf.q, pmf.dt, pmf_params)
         fresh = _pmf_start(est, pmf_params).grid
         grid = jax.tree.map(lambda a, b: jnp.where(pmf.active, a, b), moved, fresh)
-        grid = tan.pmf_update(grid, params.terrain, _ground(est, h_baro, params), pmf_params)
+        grid = tan.pmf_update(grid, params.terrain, ground, pmf_params)
         grid = tan.pmf_regrid(grid, pmf_params)
         zero = jnp.zeros(())
-        return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool))
+        return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool), pmf.lag)
 
     return jax.lax.cond(inputs.aids.terrain_sample, _sample, lambda pmf: pmf, pmf)
 
@@ -317,7 +331,7 @@ def _pmf_fix(state: TrackState, truth: TruthSample, enabled, params: Params, pmf
     offered = enabled & pmf.active & fix.accepted
     est, info = filt.update_position_fix(est, fix, params.filter, offered)
     used = info.accepted & offered
-    restart = _pmf_start(est, pmf_params, pmf.grid)._replace(active=jnp.ones((), bool))
+    restart = _pmf_start(est, pmf_params, pmf.grid)._replace(active=jnp.ones((), bool), lag=pmf.lag)
     pmf = jax.tree.map(lambda a, b: jnp.where(used, a, b), restart, pmf)
     error = earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, fix.lat, fix.lon, truth.h)[:2]
     yes = jnp.ones((), bool)

@@ -104,7 +104,14 @@ class PmfConfig:
     )
     blur: str = field(default="direct", metadata={"choices": BLURS, "doc": "prediction convolution"})
     kernel_radius: int = field(default=4, metadata={"min": 1, "max": 64, "doc": "direct blur half-width, cells"})
-    interpolation: str = field(default="bilinear", metadata={"choices": INTERPOLATIONS, "doc": "map sampling"})
+    interpolation: str = field(
+        default="bicubic",
+        metadata={
+            "choices": INTERPOLATIONS,
+            "doc": "map sampling; bicubic is the surface the engine's truth follows (bilinear differs from it "
+            "by up to 1.3 m on the small test map: engine east NEES 2.03 against 1.58, 200 tracks)",
+        },
+    )
     map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "doc": "map height error 1-sigma"})
     bias_sigma_m: float = field(
         default=30.0, metadata={"min": 0.0, "doc": "prior 1-sigma of the baro bias (terrain minus map)"}
