@@ -45,7 +45,8 @@ class _Baro:  # the fields of sensors.BaroParams that PmfConfig.params reads
 
 
 def params(**kw):
-    return PmfConfig(**kw).params(_Baro)
+    """Bilinear by default here: the tests' truths and the NumPy reference sample bilinearly."""
+    return PmfConfig(**{"interpolation": "bilinear", **kw}).params(_Baro)
 
 
 def at_cell(row, col, m=ROUGH):
