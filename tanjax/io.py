@@ -159,6 +159,8 @@ class ResultsWriter:
         self._file.create_dataset("fixes/error_ne_m", (n, b, 2), dtype="f8")
         checks = self._file.create_dataset("fixes/checks", (n, b, out.fix_checks.shape[-1]), dtype=bool)
         checks.attrs["names"] = list(tan.TercomChecks._fields)
+        post = self._file.create_dataset("tan/posterior", (n, b, 6), dtype="f8")
+        post.attrs["names"] = list(TAN_POSTERIOR)
         self._file.create_dataset("tracks/converged", (n,), dtype=bool)
         self._file.create_dataset("tracks/final_horizontal_m", (n,), dtype="f8")
         self._file.create_dataset("tracks/mean_abs_error_ned_m", (n, 3), dtype="f8")
@@ -175,6 +177,7 @@ class ResultsWriter:
         f["fixes/accepted"][sl] = out.fix_accepted
         f["fixes/error_ne_m"][sl] = out.fix_err
         f["fixes/checks"][sl] = out.fix_checks
+        f["tan/posterior"][sl] = out.tan_posterior
         f["tracks/converged"][sl] = stats.converged
         f["tracks/final_horizontal_m"][sl] = stats.final_horizontal_m
         f["tracks/mean_abs_error_ned_m"][sl] = stats.mean_abs_ned_m
@@ -202,6 +205,12 @@ class ResultsWriter:
         return self._atomic.__exit__(exc_type, exc, tb)
 
 
+TAN_POSTERIOR = ("mean_error_n_m", "mean_error_e_m", "sigma_n_m", "sigma_e_m", "corr_ne", "tv")
+"""The columns of tan/posterior: the point-mass filter's posterior at each fix attempt,
+before the hand-over (NaN for TERCOM): mean minus truth, sigmas, correlation, the total
+variation distance from its Gaussian (the multimodality measure)."""
+
+
 class ResultsFile(NamedTuple):
     """A results file read back: series as arrays [N, K, 3], summary as metrics.Summary."""
 
@@ -220,6 +229,7 @@ class ResultsFile(NamedTuple):
     summary: "metrics.Summary"
     config_text: str
     seed: int
+    tan_posterior: np.ndarray | None = None  # [N, B, 6] (TAN_POSTERIOR); None in files without tan/
 
 
 def _summary(f):
@@ -256,4 +266,5 @@ def read_results(path, tracks=slice(None)) -> ResultsFile:
             summary=_summary(f),
             config_text=str(f.attrs["config"]),
             seed=int(f.attrs["seed"]),
+            tan_posterior=f["tan/posterior"][tracks] if "tan" in f else None,
         )

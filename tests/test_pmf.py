@@ -398,3 +398,10 @@ def test_engine_runs_the_pmf(small_config, small_truth):
     np.testing.assert_array_equal(out.fix_checks[..., 6], used)  # in_gate: taken by the filter
     assert np.all(out.fix_checks[used][:, [0, 3, 5]])  # set up, unimodal, positive definite
     assert np.all(np.isfinite(out.fix_err[used])) and np.all(np.isnan(out.fix_err[~used]))
+    # the tan/ record: the posterior at every attempt in the window (all six blocks here)
+    post = out.tan_posterior
+    assert post.shape == (4, 6, 6) and np.all(np.isfinite(post))
+    assert np.all(post[..., 2:4] > 0) and np.all(np.abs(post[..., 4]) <= 1) and np.all(post[..., 5] >= 0)
+    assert np.all(post[used][:, 5] <= cfg.pmf.unimodal_tv)  # handed over only when unimodal
+    # its mean is the fix's information-weighted partner: within 5 sigma of the truth
+    assert np.all(np.abs(post[..., :2]) <= 5 * post[..., 2:4] + 5.0)

@@ -34,6 +34,7 @@ class TrackOutput(NamedTuple):
     fix_accepted: np.ndarray  # [N, B] bool
     fix_err: np.ndarray  # [N, B, 2] fix minus truth, N/E (m); NaN where no fix
     fix_checks: np.ndarray  # [N, B, 7] the TERCOM acceptance checks (tan.TercomChecks order)
+    tan_posterior: np.ndarray  # [N, B, 6] the PMF's posterior at each fix attempt (FixRecord.tan); NaN for TERCOM
 
 
 def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
@@ -47,7 +48,13 @@ def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
 
     record = EpochRecord(*(flat(a) for a in blocks.record))
     fix = blocks.fix
-    return TrackOutput(**record._asdict(), fix_accepted=fix.accepted, fix_err=fix.error, fix_checks=fix.checks)
+    return TrackOutput(
+        **record._asdict(),
+        fix_accepted=fix.accepted,
+        fix_err=fix.error,
+        fix_checks=fix.checks,
+        tan_posterior=fix.tan,
+    )
 
 
 class Programs(NamedTuple):

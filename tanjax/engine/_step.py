@@ -101,6 +101,12 @@ class FixRecord(NamedTuple):
     accepted: jax.Array  # bool: used by the filter
     error: jax.Array  # [2] fix minus truth, N/E (m); NaN where no fix was used
     checks: jax.Array  # [7] the TERCOM acceptance checks (tan.TercomChecks order)
+    tan: jax.Array  # [6] the PMF posterior before the hand-over (NaN for TERCOM): its mean minus
+    # the truth N/E (m), its sigma N/E (m), its N/E correlation, its multimodality (TV distance)
+
+
+def _no_posterior():
+    return jnp.full(6, jnp.nan)
 
 
 class BlockOutput(NamedTuple):
@@ -316,7 +322,12 @@ def _terrain_fix(state: TrackState, truth: TruthSample, enabled, params: Params,
     profile = tan.profile_shift(state.profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
     error = earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, fix.lat, fix.lon, truth.h)[:2]
     used = info.accepted & enabled & fix.accepted
-    record = FixRecord(accepted=used, error=jnp.where(used, error, jnp.nan), checks=jnp.stack(fix.checks) & enabled)
+    record = FixRecord(
+        accepted=used,
+        error=jnp.where(used, error, jnp.nan),
+        checks=jnp.stack(fix.checks) & enabled,
+        tan=_no_posterior(),
+    )
     return state._replace(estimate=est, profile=profile), record
 
 
@@ -336,7 +347,16 @@ def _pmf_fix(state: TrackState, truth: TruthSample, enabled, params: Params, pmf
     error = earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, fix.lat, fix.lon, truth.h)[:2]
     yes = jnp.ones((), bool)
     checks = jnp.stack([state.pmf.active, yes, yes, fix.unimodal, yes, fix.gain_pd, used]) & enabled
-    return state._replace(estimate=est, pmf=pmf), FixRecord(used, jnp.where(used, error, jnp.nan), checks)
+    ins_err = earth.geodetic_to_ned_offset(
+        truth.lat, truth.lon, truth.h, state.estimate.nav.lat, state.estimate.nav.lon, truth.h
+    )
+    sigma = jnp.sqrt(jnp.diagonal(fix.cov))
+    posterior = jnp.concatenate(
+        [fix.mean + ins_err[:2], sigma, (fix.cov[0, 1] / (sigma[0] * sigma[1]))[None], fix.tv[None]]
+    )
+    posterior = jnp.where(enabled & state.pmf.active, posterior, jnp.nan)
+    record = FixRecord(used, jnp.where(used, error, jnp.nan), checks, posterior)
+    return state._replace(estimate=est, pmf=pmf), record
 
 
 def block_step(
@@ -365,7 +385,12 @@ def block_step(
 
     state, record = jax.lax.scan(_output, state, (epochs, at(shared.truth_C_out)))
     if not schedule.epoch.terrain:
-        none = FixRecord(accepted=jnp.zeros((), bool), error=jnp.full(2, jnp.nan), checks=jnp.zeros(N_CHECKS, bool))
+        none = FixRecord(
+            accepted=jnp.zeros((), bool),
+            error=jnp.full(2, jnp.nan),
+            checks=jnp.zeros(N_CHECKS, bool),
+            tan=_no_posterior(),
+        )
         return state, BlockOutput(record, none)
     truth = jax.tree.map(lambda a: a[-1, -1], epochs.truth)
     if pmf_params is None:
