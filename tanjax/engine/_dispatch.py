@@ -81,11 +81,15 @@ def _block(state, key, b, shared, params, schedule, tercom_params, pmf_params):
     return block_step(state, noise_keys(key), b, shared, params, schedule, tercom_params, pmf_params)
 
 
-@functools.cache
 def programs(schedule: Schedule, tercom_params, points=False, pmf_params=None) -> Programs:
-    """Cached on the static pieces, so runs (and sweep points) of the same shape reuse one
-    trace and, per device, one compile. With `pmf_params` the point-mass filter does the
-    terrain aiding (tan.method = "pmf"), else TERCOM."""
+    """Cached on the static pieces (however they are passed), so runs (and sweep points) of
+    the same shape reuse one trace and, per device, one compile. With `pmf_params` the
+    point-mass filter does the terrain aiding (tan.method = "pmf"), else TERCOM."""
+    return _programs(schedule, tercom_params, points, pmf_params)
+
+
+@functools.cache
+def _programs(schedule, tercom_params, points, pmf_params) -> Programs:
     static = dict(tercom_params=tercom_params, pmf_params=pmf_params)
     init = jax.vmap(partial(_init, **static), (0, None, None))
     block = jax.vmap(partial(_block, schedule=schedule, **static), (0, 0, None, None, None))
