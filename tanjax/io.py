@@ -271,6 +271,7 @@ class ResultsWriter:
         create("fixes/nis", (n, b), "f8")
         create("fixes/reacquired", (n, b), bool)
         create("fixes/reason", (n, b), "i1").attrs["codes"] = FIX_REASONS
+        create("tan/posterior", (n, b, 6), "f8").attrs["names"] = list(TAN_POSTERIOR)
         create("tracks/converged", (n,), bool)
         create("tracks/final_horizontal_m", (n,), "f8")
         create("tracks/mean_abs_error_ned_m", (n, 3), "f8")
@@ -295,6 +296,7 @@ class ResultsWriter:
         f["fixes/nis"][sl] = out.fix_nis
         f["fixes/reacquired"][sl] = out.fix_reacquired
         f["fixes/reason"][sl] = fix_reasons(out.fix_accepted, out.fix_checks)
+        f["tan/posterior"][sl] = out.tan_posterior
         f["tracks/converged"][sl] = stats.converged
         f["tracks/final_horizontal_m"][sl] = stats.final_horizontal_m
         f["tracks/mean_abs_error_ned_m"][sl] = stats.mean_abs_ned_m
@@ -361,6 +363,12 @@ def fix_reasons(accepted, checks):
     return np.where(accepted, -1, np.where(~checks.any(-1), -2, first)).astype(np.int8)
 
 
+TAN_POSTERIOR = ("mean_error_n_m", "mean_error_e_m", "sigma_n_m", "sigma_e_m", "corr_ne", "tv")
+"""The columns of tan/posterior: the point-mass filter's posterior at each fix attempt,
+before the hand-over (NaN for TERCOM): mean minus truth, sigmas, correlation, the total
+variation distance from its Gaussian (the multimodality measure)."""
+
+
 class ResultsFile(NamedTuple):
     """A results file read back: series as arrays [N, K, 3], summary as metrics.Summary."""
 
@@ -385,6 +393,7 @@ class ResultsFile(NamedTuple):
     seed: int
     track: np.ndarray  # [N] the track indices read (a run's track i has key fold_in(seed, i))
     config_dir: str  # the directory of the config file the run read ("." in files without it)
+    tan_posterior: np.ndarray | None = None  # [N, B, 6] (TAN_POSTERIOR); None in files without tan/
 
     def config(self):
         """The run's Config, rebuilt from the stored TOML text (relative paths from config_dir)."""
@@ -489,4 +498,5 @@ def read_results(path, tracks=slice(None)) -> ResultsFile:
             seed=int(f.attrs["seed"]),
             track=np.arange(int(f.attrs["n_tracks"]))[tracks],
             config_dir=str(f.attrs.get("config_dir", ".")),
+            tan_posterior=f["tan/posterior"][tracks] if "tan" in f else None,
         )

@@ -36,6 +36,7 @@ class TrackOutput(NamedTuple):
     fix_checks: np.ndarray  # [N, B, 7] the TERCOM acceptance checks (tan.TercomChecks order)
     fix_nis: np.ndarray  # [N, B] e^T R^-1 e of a used fix against its own model; NaN otherwise
     fix_reacquired: np.ndarray  # [N, B] bool: the integrity monitor re-opened the search
+    tan_posterior: np.ndarray  # [N, B, 6] the PMF's posterior at each fix attempt (FixRecord.tan); NaN for TERCOM
 
 
 def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
@@ -56,6 +57,7 @@ def assemble(blocks: BlockOutput, schedule: Schedule, axis=0) -> TrackOutput:
         fix_checks=fix.checks,
         fix_nis=fix.nis,
         fix_reacquired=fix.reacquired,
+        tan_posterior=fix.tan,
     )
 
 
@@ -83,11 +85,15 @@ def _block(state, key, b, shared, params, schedule, method):
     return block_step(state, noise_keys(key), b, shared, params, schedule, method)
 
 
-@functools.cache
 def programs(schedule: Schedule, method, points=False) -> Programs:
     """Cached on the static pieces (the schedule and the terrain-aiding method's static
-    parameters, `method_params`), so runs (and sweep points) of the same shape reuse one
-    trace and, per device, one compile."""
+    parameters, `method_params`), however they are passed, so runs (and sweep points) of the
+    same shape reuse one trace and, per device, one compile."""
+    return _programs(schedule, method, points)
+
+
+@functools.cache
+def _programs(schedule, method, points) -> Programs:
     init = jax.vmap(partial(_init, method=method), (0, None, None))
     block = jax.vmap(partial(_block, schedule=schedule, method=method), (0, 0, None, None, None))
     if points:

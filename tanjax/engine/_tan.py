@@ -45,12 +45,18 @@ class FixRecord(NamedTuple):
     checks: jax.Array  # [7] acceptance checks (tan.TercomChecks order; each method says what it puts there)
     nis: jax.Array  # e^T R^-1 e of a used fix against its own model (TERCOM: tan.fix_nis); NaN otherwise
     reacquired: jax.Array  # bool: the integrity monitor re-opened the search
+    tan: jax.Array  # [6] the PMF's posterior before the hand-over (io.TAN_POSTERIOR): its mean minus
+    # the truth N/E (m), its sigma N/E (m), its N/E correlation, its multimodality (TV distance); NaN otherwise
+
+
+_NO_POSTERIOR = (jnp.nan,) * 6
 
 
 def no_fix() -> FixRecord:
     """The record of a block without a fix attempt."""
     no = jnp.zeros((), bool)
-    return FixRecord(no, jnp.full(2, jnp.nan), jnp.zeros(N_CHECKS, bool), jnp.full((), jnp.nan), no)
+    nan = jnp.full((), jnp.nan)
+    return FixRecord(no, jnp.full(2, jnp.nan), jnp.zeros(N_CHECKS, bool), nan, no, jnp.array(_NO_POSTERIOR))
 
 
 def _where(on, new, old):
@@ -104,6 +110,7 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
         checks=jnp.stack(fix.checks) & enabled,
         nis=jnp.where(used, nis, jnp.nan),
         reacquired=reopen & enabled,
+        tan=jnp.array(_NO_POSTERIOR),
     )
     return profile, est, record
 
@@ -161,8 +168,10 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
     """The point-mass filter's information gain as a N/E fix; once the filter takes it, the
     grid restarts from the filter's posterior (so no information is handed twice), keeping
     the baro bias. The checks in TERCOM's slots: full = set up, unique = unimodal,
-    conditioned = positive definite gain, in_gate = taken by the filter's gate; the rest True."""
+    conditioned = positive definite gain, in_gate = taken by the filter's gate; the rest True.
+    The record's `tan` holds the posterior before the hand-over."""
     fix = tan.pmf_fix(pmf.grid, est.nav.lat, est.nav.lon, method)
+    pmf_prior_nav = est.nav  # the INS the posterior's mean is relative to
     offered = enabled & pmf.active & fix.accepted
     est, info = filt.update_position_fix(est, fix, params.filter, offered)
     used = info.accepted & offered
@@ -170,8 +179,14 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
     yes = jnp.ones((), bool)
     checks = jnp.stack([pmf.active, yes, yes, fix.unimodal, yes, fix.gain_pd, used]) & enabled
     error = jnp.where(used, _fix_error(truth, fix.lat, fix.lon), jnp.nan)
-    nis = jnp.full((), jnp.nan)
-    return _where(used, restart, pmf), est, FixRecord(used, error, checks, nis, jnp.zeros((), bool))
+    ins_error = _fix_error(truth, pmf_prior_nav.lat, pmf_prior_nav.lon)
+    sigma = jnp.sqrt(jnp.diagonal(fix.cov))
+    posterior = jnp.concatenate(
+        [fix.mean + ins_error, sigma, (fix.cov[0, 1] / (sigma[0] * sigma[1]))[None], fix.tv[None]]
+    )
+    posterior = jnp.where(enabled & pmf.active, posterior, jnp.nan)
+    record = FixRecord(used, error, checks, jnp.full((), jnp.nan), jnp.zeros((), bool), posterior)
+    return _where(used, restart, pmf), est, record
 
 
 # --- SITAN -------------------------------------------------------------------------------
@@ -258,7 +273,7 @@ def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
     yes = jnp.ones((), bool)
     checks = jnp.stack([acquiring, ~lost, yes, bank_fix.collapsed, yes, bank_fix.collapsed, used]) & enabled
     error = jnp.where(used, _fix_error(truth, lat, lon), jnp.nan)
-    return st, est, FixRecord(used, error, checks, jnp.full((), jnp.nan), lost)
+    return st, est, FixRecord(used, error, checks, jnp.full((), jnp.nan), lost, jnp.array(_NO_POSTERIOR))
 
 
 class Method(NamedTuple):
