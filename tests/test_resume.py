@@ -89,7 +89,9 @@ def test_killed_run_resumes_to_the_bits_of_an_uninterrupted_run(killed_and_resum
     out, whole, killed_at, err = killed_and_resumed
     assert f"tracks 0 .. {killed_at - 1} of {N_TRACKS} are done" in err
     (a, a_attrs, a_sum), (b, b_attrs, b_sum) = _datasets(out), _datasets(whole)
-    assert sorted(a) == sorted(b) and len(a) == 18  # every dataset, the bound included
+    assert (
+        sorted(a) == sorted(b) and len(a) == 22
+    )  # every dataset: the fixes' NIS, reasons, re-acquisitions, tan/ and the bound too
     assert [name for name in a if not _same_bits(a[name], b[name])] == []
     assert sorted(a_sum) == sorted(b_sum) and all(_same_bits(a_sum[k], b_sum[k]) for k in a_sum)
     assert a_attrs.keys() == b_attrs.keys() and all(str(a_attrs[k]) == str(b_attrs[k]) for k in a_attrs)
