@@ -173,7 +173,7 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
     fix = tan.pmf_fix(pmf.grid, est.nav.lat, est.nav.lon, method)
     pmf_prior_nav = est.nav  # the INS the posterior's mean is relative to
     offered = enabled & pmf.active & fix.accepted
-    est, info = filt.update_position_fix(est, fix, params.filter, offered)
+    est, info = filt.update_position_fix(est, filt.PositionFix(fix.lat, fix.lon, fix.R), params.filter, offered)
     used = info.accepted & offered
     restart = _pmf_init(method, est, pmf.grid)._replace(active=jnp.ones((), bool))
     yes = jnp.ones((), bool)
