@@ -29,7 +29,8 @@ def predict(est: Estimate, f_b_mean, w_ib_mean, dt, params) -> Estimate:
     tau = params.baro_delay_tau
     a = jnp.exp(-dt / tau)
     b = est.baro
-    lag = a * b.lag - tau * (est.nav.h - b.h_ref) / dt * (1.0 - a)
+    rate = jnp.where(jnp.isnan(b.h_ref), 0.0, (est.nav.h - b.h_ref) / dt)  # the first epoch starts settled
+    lag = a * b.lag - tau * rate * (1.0 - a)
     return Estimate(
         est.nav,
         matvec3(phi[ACCEL_BIAS, ACCEL_BIAS], est.accel_bias),

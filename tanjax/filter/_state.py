@@ -18,7 +18,8 @@ class BaroEstimate(NamedTuple):
     each epoch; bias: the estimate of the barometer error state 17 (bias, atmospheric
     error, scale factor x h; zero for ever in the paper's 17-state form); h_ref: the INS
     height at the end of the last epoch, moved with every correction, so the lag sees the
-    INS's propagation, not its corrections.
+    INS's propagation, not its corrections (NaN before the first epoch: the first reading
+    takes the rate as zero, as the sensor model does, which starts settled).
     """
 
     lag: jax.Array
@@ -85,7 +86,7 @@ def init_estimate(true_nav: NavState, key, params) -> Estimate:
     nav = correct_nav(true_nav, -e)
     P0 = jnp.diag(params.init_sigma**2).at[17, 17].add((params.baro_state_scale_sigma * nav.h) ** 2)
     zero = jnp.zeros(())
-    return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, nav.h))
+    return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, jnp.full((), jnp.nan)))
 
 
 def widen_position(est: Estimate, C, enabled) -> Estimate:
