@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from tanjax import earth, tan
 from tanjax import filter as filt
@@ -83,7 +84,8 @@ def _tercom_sample(method, profile, s: Sample, params):
     return _where(s.on, pushed, profile), est
 
 
-_POS_VEL_NE = jnp.array([0, 1, 3, 4])  # position and velocity N/E: the fix's misregistration
+# position and velocity N/E: the fix's misregistration (NumPy: importing tanjax starts no backend)
+_POS_VEL_NE = np.array([0, 1, 3, 4])
 
 
 def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
