@@ -1,5 +1,5 @@
-"""The persistent compilation cache (tanjax/_cache.py): on by default in the XDG cache
-directory, reused by a second process, and switched off by TANJAX_COMPILE_CACHE=0."""
+"""The persistent compilation cache (tanjax/_cache.py): off by default, in the XDG cache
+directory with TANJAX_COMPILE_CACHE=1, and reused there by a second process."""
 
 import json
 import os
@@ -28,14 +28,16 @@ def _run(tmp_path, **env):
 
 
 def test_second_process_reuses_the_first_ones_compiled_program(tmp_path):
-    first = _run(tmp_path)
+    first = _run(tmp_path, TANJAX_COMPILE_CACHE="1")
     assert first["dir"] == str(tmp_path / "tanjax" / "jax") and first["hits"] == 0
     assert any((tmp_path / "tanjax" / "jax").iterdir())  # the program was written
-    second = _run(tmp_path)
+    second = _run(tmp_path, TANJAX_COMPILE_CACHE="1")
     assert second["hits"] >= 1
 
 
-def test_cache_can_be_switched_off(tmp_path):
-    off = _run(tmp_path, TANJAX_COMPILE_CACHE="0")
-    assert off == {"dir": None, "hits": 0}
+def test_cache_is_off_by_default_and_can_be_given_a_directory(tmp_path):
+    assert _run(tmp_path) == {"dir": None, "hits": 0}
     assert not (tmp_path / "tanjax").exists()
+    where = tmp_path / "elsewhere"
+    assert _run(tmp_path, TANJAX_COMPILE_CACHE=str(where))["dir"] == str(where)
+    assert any(where.iterdir())

@@ -3,9 +3,8 @@ its last completed chunk and gives a results file equal, dataset by dataset and 
 bit, to an uninterrupted run; a part file of another config is refused in one line. And
 the provenance every results file carries, printed by `tanjax report`.
 
-The three runs (uninterrupted, killed, resumed) are separate processes sharing a JAX
-persistent compilation cache, so only the first compiles; the same executables then run
-in all three.
+The three runs (uninterrupted, killed, resumed) are separate processes, each compiling
+its own programs (the persistent compilation cache is off by default).
 """
 
 import os
@@ -27,8 +26,8 @@ ARGS = ["--quiet", "--tracks", str(N_TRACKS), "--set", "monte_carlo.chunk_size=2
 TIMING = ("wall_s", "compile_s", "resumed_at_track")  # the attributes that differ between the runs
 
 
-def _cli(cache, *argv):
-    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_COMPILATION_CACHE_DIR=str(cache))
+def _cli(*argv):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen(
         [sys.executable, "-m", "tanjax.cli", *argv], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -61,11 +60,11 @@ def _same_bits(a, b):
 def killed_and_resumed(small_config_path, tmp_path_factory):
     """(resumed file, uninterrupted file, tracks done when killed, resume stderr)."""
     d = tmp_path_factory.mktemp("resume")
-    out, whole, cache = d / "r.h5", d / "whole.h5", d / "jax-cache"
+    out, whole = d / "r.h5", d / "whole.h5"
     part = out.parent / f".{out.name}.part"
-    first = _cli(cache, "run", str(small_config_path), "--out", str(whole), *ARGS)
+    first = _cli("run", str(small_config_path), "--out", str(whole), *ARGS)
     assert first.wait(timeout=600) == 0, first.stderr.read()
-    proc = _cli(cache, "run", str(small_config_path), "--out", str(out), *ARGS)
+    proc = _cli("run", str(small_config_path), "--out", str(out), *ARGS)
     done, deadline = None, time.monotonic() + 600
     while proc.poll() is None and time.monotonic() < deadline:
         done = _tracks_done(part)
@@ -78,7 +77,7 @@ def killed_and_resumed(small_config_path, tmp_path_factory):
     assert proc.returncode == -signal.SIGKILL and not out.exists() and part.exists()
     killed_at = _tracks_done(part)
     assert N_TRACKS // 2 <= killed_at < N_TRACKS
-    resumed = _cli(cache, "run", str(small_config_path), "--out", str(out), *ARGS, "--resume")
+    resumed = _cli("run", str(small_config_path), "--out", str(out), *ARGS, "--resume")
     _, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
     assert out.exists() and not part.exists()
@@ -122,8 +121,8 @@ def test_provenance_is_recorded_and_reported(killed_and_resumed, capsys):
     assert p["jax_version"] == jax.__version__ and p["numpy_version"] == np.__version__
     assert int(p["device_count"]) == len(jax.devices()) and str(p["device_kind"]).startswith("cpu")
     assert len(p["map_heights_sha256"]) == 64 and len(p["truth_sha256"]) == 64
-    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) >= 0  # its programs came from the cache
-    assert float(io.read_provenance(whole)["compile_s"]) > 0  # the first run compiled them
+    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) > 0  # the resumed run compiled its programs
+    assert float(io.read_provenance(whole)["compile_s"]) > 0
     assert cli.main(["report", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1].startswith(f"{out}: tanjax ") and p["truth_sha256"][:16] in lines[-1]
