@@ -49,19 +49,6 @@ path = "small.h5"
 """
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_compiled_programs():
-    """Free each test module's compiled programs once it is done: XLA's CPU backend maps
-    memory for every executable, and the whole suite's worth of them in one process went past
-    the kernel's vm.max_map_count (65530): the run crashed in a compile (segmentation fault)
-    after about 1,000 tests."""
-    yield
-    from tanjax.engine._dispatch import _programs
-
-    _programs.cache_clear()
-    jax.clear_caches()
-
-
 @pytest.fixture(scope="session")
 def small_config_path(tmp_path_factory):
     p = tmp_path_factory.mktemp("config") / "small.toml"
