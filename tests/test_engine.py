@@ -121,3 +121,19 @@ def test_interrupted_run_leaves_no_file(tmp_path, small_config, small_truth, mon
             monkeypatch.setattr(w, "write_chunk", boom)
             _run(small, small_truth, writer=w)
     assert calls and not path.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("method", ["tercom", "pmf", "sitan"])
+def test_initial_state_has_the_carried_state_types(small_config, small_truth, method):
+    """`init` returns exactly the types `block` carries, weak types included: otherwise the
+    second block call of every chunk compiles the block program a second time."""
+    config = small_config.replace(tan=dataclasses.replace(small_config.tan, method=method))
+    progs, shared, params = engine.compile_tracks(config, small_truth)
+    keys = engine.track_keys(0, 0, 2)
+    state = jax.eval_shape(progs.init, keys, shared, params)
+    carried, _ = jax.eval_shape(progs.block, state, keys, 0, shared, params)
+    assert jax.tree.structure(state) == jax.tree.structure(carried)
+    for path, a, b in zip(
+        jax.tree_util.tree_flatten_with_path(state)[0], jax.tree.leaves(state), jax.tree.leaves(carried)
+    ):
+        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), jax.tree_util.keystr(path[0])

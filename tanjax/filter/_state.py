@@ -86,7 +86,9 @@ def init_estimate(key, true_nav: NavState, params) -> Estimate:
     nav = correct_nav(true_nav, -e)
     P0 = jnp.diag(params.init_sigma**2).at[17, 17].add((params.baro_state_scale_sigma * nav.h) ** 2)
     zero = jnp.zeros(())
-    return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, jnp.full((), jnp.nan)))
+    return Estimate(
+        nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, jnp.full((), jnp.nan, zero.dtype))
+    )
 
 
 def widen_position(est: Estimate, C, enabled) -> Estimate:
