@@ -1,7 +1,7 @@
 """Reproduce the paper's Table 2: run the six configs of configs/table2/ and print the
 table next to the paper's values (markdown), also written to OUT/table2.md and .csv.
 
-    python experiments/table2.py [--tracks N] [--method tercom,pmf] [--cases a,b] [--out results/table2] [--figures]
+    python experiments/table2.py [--tracks N] [--method tercom,pmf,sitan] [--cases a,b] [--out DIR] [--figures]
 
 With several methods, each case runs once per method (tan.method) and the table has one
 row per case and method.
@@ -29,8 +29,9 @@ PAPER = {
 
 
 def comparison(rows):
-    """Markdown table: tanjax (converged / tracks, mean N/E/D) beside the paper; rows are
-    (case, method, Summary)."""
+    """Markdown table: tanjax (converged / tracks, mean N/E/D) beside the paper, with the
+    filter's consistency over all tracks and the efficiency RMSE / PCRB; rows are (case,
+    method, Summary, metrics.Consistency)."""
     head = [
         "case",
         "method",
@@ -39,11 +40,13 @@ def comparison(rows):
         "E mean m (paper)",
         "D mean m (paper)",
         "CEP50 m",
+        "mean (e/σ)² N / E, all tracks",
+        "RMSE/PCRB N / E",
     ]
     body = []
-    for name, method, s in rows:
+    for name, method, s, c in rows:
         label, conv, n, e, d = PAPER[name]
-        m = s.mean_abs_error_ned_m
+        m, eff = s.mean_abs_error_ned_m, report.efficiency(s)
         body.append(
             [
                 label,
@@ -53,6 +56,8 @@ def comparison(rows):
                 f"{m[1]:.1f} ({e})",
                 f"{m[2]:.1f} ({d})",
                 f"{s.cep50_m:.1f}",
+                f"{c.nees_ned[0]:.2f} / {c.nees_ned[1]:.2f}",
+                f"{eff[0]:.1f} / {eff[1]:.1f}",
             ]
         )
     return report.markdown(head, body)
@@ -63,7 +68,7 @@ def main(argv=None):
     ap.add_argument("--tracks", type=int, help="tracks per case (default: each config's, 100)")
     ap.add_argument("--out", default=str(ROOT / "results" / "table2"), help="results directory")
     ap.add_argument("--figures", action="store_true", help="also draw each case's figures into OUT/figures")
-    ap.add_argument("--method", default="tercom", help="terrain-aiding methods, comma-separated (tercom, pmf)")
+    ap.add_argument("--method", default="tercom", help="terrain-aiding methods, comma-separated (tercom, pmf, sitan)")
     ap.add_argument("--cases", default=",".join(PAPER), help="cases, comma-separated (default: all six)")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -80,15 +85,15 @@ def main(argv=None):
                 res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
                 writer.finish(res)
             print(f"{name} ({method}): {res.summary.n_converged}/{n} converged", file=sys.stderr)
-            rows.append((name, method, res.summary))
+            rows.append((name, method, res.summary, report.consistency_of(io.read_results(path))))
             files.append(path)
     table = comparison(rows)
     print(table)
     (out / "table2.md").write_text(
-        table + "\n\n" + report.table([(str(p), s) for p, (_, _, s) in zip(files, rows)]) + "\n"
+        table + "\n\n" + report.table([(str(p), s) for p, (_, _, s, _) in zip(files, rows)]) + "\n"
     )
     label = (lambda n, m: n) if methods == ["tercom"] else (lambda n, m: f"{n}_{m}")
-    (out / "table2.csv").write_text(report.csv([(label(n, m), s) for n, m, s in rows]) + "\n")
+    (out / "table2.csv").write_text(report.csv([(label(n, m), s) for n, m, s, _ in rows]) + "\n")
     if args.figures:
         report.figures(files, out / "figures")
     return 0

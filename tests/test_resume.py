@@ -3,8 +3,9 @@ its last completed chunk and gives a results file equal, dataset by dataset and 
 bit, to an uninterrupted run; a part file of another config is refused in one line. And
 the provenance every results file carries, printed by `tanjax report`.
 
-The three runs (uninterrupted, killed, resumed) are separate processes, each compiling
-its own programs (the persistent compilation cache is off by default).
+The killed and the resumed runs are processes of their own, each compiling its own
+programs (the persistent compilation cache is off by default); the uninterrupted run they
+are compared with runs in this process, through the same command-line entry point.
 """
 
 import os
@@ -62,8 +63,7 @@ def killed_and_resumed(small_config_path, tmp_path_factory):
     d = tmp_path_factory.mktemp("resume")
     out, whole = d / "r.h5", d / "whole.h5"
     part = out.parent / f".{out.name}.part"
-    first = _cli("run", str(small_config_path), "--out", str(whole), *ARGS)
-    assert first.wait(timeout=600) == 0, first.stderr.read()
+    assert cli.main(["run", str(small_config_path), "--out", str(whole), *ARGS]) == 0
     proc = _cli("run", str(small_config_path), "--out", str(out), *ARGS)
     done, deadline = None, time.monotonic() + 600
     while proc.poll() is None and time.monotonic() < deadline:
@@ -121,8 +121,7 @@ def test_provenance_is_recorded_and_reported(killed_and_resumed, capsys):
     assert p["jax_version"] == jax.__version__ and p["numpy_version"] == np.__version__
     assert int(p["device_count"]) == len(jax.devices()) and str(p["device_kind"]).startswith("cpu")
     assert len(p["map_heights_sha256"]) == 64 and len(p["truth_sha256"]) == 64
-    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) > 0  # the resumed run compiled its programs
-    assert float(io.read_provenance(whole)["compile_s"]) > 0
+    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) > 0  # the resumed process compiled its programs
     assert cli.main(["report", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1].startswith(f"{out}: tanjax ") and p["truth_sha256"][:16] in lines[-1]
