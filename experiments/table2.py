@@ -1,7 +1,8 @@
 """Reproduce the paper's Table 2: run the six configs of configs/table2/ and print the
 table next to the paper's values (markdown), also written to OUT/table2.md and .csv.
 
-    python experiments/table2.py [--tracks N] [--method tercom,pmf,sitan] [--cases a,b] [--out DIR] [--figures]
+    python experiments/table2.py [--tracks N] [--method tercom,pmf,sitan] [--cases a,b] [--configs DIR]
+                                 [--out DIR] [--figures]
 
 With several methods, each case runs once per method (tan.method) and the table has one
 row per case and method.
@@ -70,6 +71,9 @@ def main(argv=None):
     ap.add_argument("--figures", action="store_true", help="also draw each case's figures into OUT/figures")
     ap.add_argument("--method", default="tercom", help="terrain-aiding methods, comma-separated (tercom, pmf, sitan)")
     ap.add_argument("--cases", default=",".join(PAPER), help="cases, comma-separated (default: all six)")
+    ap.add_argument(
+        "--configs", default=str(ROOT / "configs" / "table2"), help="the cases' configs (configs/realistic: map error)"
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     methods = args.method.split(",")
@@ -77,7 +81,7 @@ def main(argv=None):
     for name in args.cases.split(","):
         for method in methods:
             overrides = [f"tan.method={method}"]
-            cfg = tanjax.load_config(ROOT / "configs" / "table2" / f"{name}.toml", overrides)
+            cfg = tanjax.load_config(Path(args.configs) / f"{name}.toml", overrides)
             n = args.tracks or cfg.monte_carlo.n_tracks
             path = out / (f"{name}.h5" if methods == ["tercom"] else f"{name}_{method}.h5")
             world = tanjax.simulate_truth(cfg)

@@ -50,6 +50,9 @@ def test_your_terrain_notebook_goes_from_a_geotiff_to_a_report(tmp_path, monkeyp
     assert f"wrote {tmp_path / 'report' / 'my_study_map.png'}" in out
     res = io.read_results(tmp_path / "my_study.h5")
     assert res.summary.n_tracks == 4 and res.config().terrain.path == "my_dem.tif"
+    pmf = io.read_results(tmp_path / "my_study_pmf.h5")  # the same study with the point-mass filter
+    assert pmf.summary.n_tracks == 4 and pmf.config().tan.method == "pmf"
+    assert "my_study_pmf.h5" in out  # the report of both files, side by side
 
 
 @pytest.mark.parametrize("name", NOTEBOOKS)

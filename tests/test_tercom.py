@@ -502,3 +502,29 @@ def test_integrity_monitor_reopens_after_gate_only_failures():
     for f in seq:
         prof, reopen = monitor(prof, f, never, jnp.asarray(True))
         assert not bool(reopen)
+
+
+def test_fix_noise_includes_the_correlated_map_error():
+    # The navigation map = the ground + an exponentially correlated error (5 m, L = 300 m, a
+    # fresh draw per batch; the 3.8 km map holds many correlation lengths, so the drawn
+    # field has the exp(-r / L) covariance the model assumes). With the map error in the
+    # model, R_single = sigma_r^2 A^-1 + A^-1 G^T C G A^-1 must describe the fix errors:
+    # e^T R^-1 e has mean 2. The map error dominates the 0.5 m white noise, so the 120 draws
+    # are the independent samples: standard error of the mean 2 / sqrt(120) = 0.18, and 4 of
+    # them are allowed. (Measured: 2.05 modelled; 22 with the map error left out of R.)
+    row, col = track()
+    h = truth_heights(ROUGH, row, col)
+    off = (3.3, -2.6)
+    lat_t, lon_t = geo(ROUGH, row[-1], col[-1])
+    c = cell_ne(ROUGH, lat_t, lon_t, h[-1])
+    params = PARAMS._replace(map_error=terrain.MapErrorModel(0.0, 5.0, 300.0))
+    rng = np.random.default_rng(8)
+    nees = []
+    for draw in range(120):
+        error = terrain.map_error(SHAPE, (CELL_M, CELL_M), 0.0, 5.0, 300.0, seed=draw)
+        nav = ROUGH._replace(heights=ROUGH.heights + jnp.asarray(error))
+        fx = fix(nav, profiles(nav, row, col, [off] * BATCH, h + rng.normal(0.0, 0.5, (BATCH, N))), params)
+        assert fx.accepted.all()
+        e = (fx.shift - off) * c
+        nees.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(fx.R_single), e))
+    assert abs(np.concatenate(nees).mean() - 2.0) < 0.72

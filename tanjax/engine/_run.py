@@ -91,12 +91,13 @@ def build_params(config: Config, terrain_map) -> Params:
 
 def method_params(config: Config):
     """The static parameters of the config's terrain-aiding method (`[tan] method`): they
-    select its functions (engine/_tan.py) and its compiled program."""
-    baro = config.baro.params()
+    select its functions (engine/_tan.py) and its compiled program. Every method takes the
+    terrain's map error model (`[terrain] map_error_*`) into its noise."""
+    baro, map_error = config.baro.params(), config.terrain.map_error_model()
     return {
-        "tercom": lambda: config.tercom.params(),
-        "pmf": lambda: config.pmf.params(baro),
-        "sitan": lambda: config.sitan.params(baro.noise_sigma),
+        "tercom": lambda: config.tercom.params(map_error),
+        "pmf": lambda: config.pmf.params(baro, map_error, config.scenario.speed_mps),
+        "sitan": lambda: config.sitan.params(baro.noise_sigma, map_error),
     }[config.tan.method]()
 
 

@@ -139,11 +139,18 @@ class PmfConfig:
         if self.interpolation not in INTERPOLATIONS:
             raise ValueError(f"pmf.interpolation = {self.interpolation!r}: expected one of {INTERPOLATIONS}")
 
-    def params(self, baro=None) -> "PmfParams":
+    def params(self, baro=None, map_error=terrain.PERFECT_MAP, speed_mps=0.0) -> "PmfParams":
         """Static parameters; `baro` (sensors.BaroParams) gives the white noise and the
-        atmospheric Gauss-Markov drift of the bias (none without it)."""
+        atmospheric Gauss-Markov drift of the bias (none without it). The map error
+        (`map_error`): its white part adds to each sample's variance; its correlated part
+        is, along the path, a Gauss-Markov process of variance sigma_c^2 and correlation
+        length L, which the marginalised bias carries: sigma_c^2 added to the bias
+        variance, and its drift 2 sigma_c^2 v / L (m^2/s at the speed v) to the bias's
+        random walk."""
         noise = 0.0 if baro is None else baro.noise_sigma
         q = 0.0 if baro is None or baro.atmospheric_tau <= 0 else 2.0 * baro.atmospheric_sigma**2 / baro.atmospheric_tau
+        c2 = map_error.correlated_sigma_m**2
+        q += 2.0 * c2 * speed_mps / map_error.correlation_m
         return PmfParams(
             n=self.grid_points,
             span_sigma_k=float(self.span_sigma_k),
@@ -154,8 +161,8 @@ class PmfConfig:
             blur=self.blur,
             kernel_radius=self.kernel_radius,
             interpolation=self.interpolation,
-            meas_var_m2=float(noise**2 + self.map_height_sigma_m**2),
-            bias_var_m2=float(self.bias_sigma_m**2),
+            meas_var_m2=float(noise**2 + self.map_height_sigma_m**2 + map_error.white_sigma_m**2),
+            bias_var_m2=float(self.bias_sigma_m**2 + c2),
             bias_q_m2_per_s=float(q),
             unimodal_tv=float(self.unimodal_tv),
             min_gain_info=1.0 / float(self.max_fix_sigma_m) ** 2,

@@ -86,12 +86,16 @@ class SitanConfig:
         metadata={"min": 0.0, "max": 1e5, "doc": "after a lost lock, added to the position sigma before re-seeding"},
     )
 
-    def params(self, baro_noise_sigma_m) -> "SitanParams":
+    def params(self, baro_noise_sigma_m, map_error=terrain.PERFECT_MAP) -> "SitanParams":
+        """Static parameters: each sample's R holds the barometer's white noise, this
+        section's map_height_sigma_m and the configured map error's variance at a point
+        (white and correlated: taken as white, which over samples closer than its
+        correlation length is optimistic)."""
         return SitanParams(
             plane_points=int(self.plane_points),
             plane_sigma_k=float(self.plane_sigma_k),
             min_span_m=float(self.min_span_m),
-            measurement_var=float(baro_noise_sigma_m**2 + self.map_height_sigma_m**2),
+            measurement_var=float(baro_noise_sigma_m**2 + self.map_height_sigma_m**2 + map_error.variance_m2),
             min_information=float(self.min_information),
             bank_side=int(self.bank_side),
             bank_sigma_k=float(self.bank_sigma_k),

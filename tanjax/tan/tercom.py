@@ -43,7 +43,9 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
        R = sigma_r^2 (sum g g^T)^-1 + [quantisation diag(dN^2, dE^2)/12 if not subcell]
            + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - demeaned)
 
-   at the final shift; dN, dE = the cell size in metres at the last point; with
+   at the final shift; dN, dE = the cell size in metres at the last point; with a
+   correlated map error (`map_error`, the terrain config's) plus its effect through the
+   gradients, A^-1 G^T C G A^-1 (`_map_error_covariance`); with
    `surface_covariance` plus the spread of the whole-cell shifts under the profile's
    likelihood (`_surface_covariance`: flat valleys, near-equal minima); R_single is this
    one fix's noise, and R = R_single x profile_length / fix_interval_samples with
@@ -64,7 +66,7 @@ A rejected fix is inert: lat, lon = the INS last point (zero innovation), R = 1e
 h = the last measured height, all finite: the filter masks its update with `accepted`
 (`height_accepted` for the height), and even an unmasked update would be negligible.
 The optional height fix is the map height at the fix position, with
-var_h = g^T R g + map_height_sigma_m^2 and cov(N/E, D) = -R g in `R_ned` (D = -h); the map
+var_h = g^T R g + map_height_sigma_m^2 (+ the map error's variance) and cov(N/E, D) = -R g in `R_ned` (D = -h); the map
 gives the terrain height: the engine adds the sensor height above the ground.
 """
 
@@ -184,7 +186,9 @@ class TercomConfig:
         if self.metric not in METRICS:
             raise ValueError(f"tercom.metric must be one of {METRICS}")
 
-    def params(self) -> "TercomParams":
+    def params(self, map_error=terrain.PERFECT_MAP) -> "TercomParams":
+        """Static parameters; `map_error` is the navigation map's error model (the terrain
+        config's `map_error_*`)."""
         p = self.chi2_gate_prob
         return TercomParams(
             profile_length=self.profile_length,
@@ -206,6 +210,7 @@ class TercomConfig:
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
             height_fix=bool(self.height_fix),
             map_height_sigma_m=float(self.map_height_sigma_m),
+            map_error=map_error,
         )
 
 
@@ -232,6 +237,7 @@ class TercomParams(NamedTuple):
     chi2_gate: float
     height_fix: bool
     map_height_sigma_m: float
+    map_error: terrain.MapErrorModel
 
 
 class Profile(NamedTuple):
@@ -433,6 +439,19 @@ def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
     return jnp.stack([jnp.stack([c[0], c[1]]), jnp.stack([c[1], c[2]])])
 
 
+def _map_error_covariance(terrain_map, lat, lon, g, A_inv, cell, model):
+    """The fix's covariance [2, 2] (m^2) from the map's correlated height error along the
+    profile: the Gauss-Newton shift is A^-1 sum_k g_k e_k, so a map error e with
+    cov(e_k, e_l) = sigma_c^2 exp(-|p_k - p_l| / L) moves it by A^-1 G^T C G A^-1 (G the
+    gradients, centred when the metric is demeaned, as in A). The residuals see the white
+    part already (sigma_r^2); this part is correlated along the profile, so the residuals
+    understate it, and over a profile shorter than L it is mostly a tilt of the map."""
+    q = jnp.stack([(lat - lat[-1]) / terrain_map.dlat * cell[0], (lon - lon[-1]) / terrain_map.dlon * cell[1]], -1)
+    d2 = jnp.sum((q[:, None, :] - q[None, :, :]) ** 2, axis=-1)
+    C = model.correlated_sigma_m**2 * jnp.exp(-jnp.sqrt(d2 + 1e-12) / model.correlation_m)
+    return A_inv @ (g.T @ C @ g) @ A_inv
+
+
 def tercom_fix(
     terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m, P_pv=None, sample_dt=0.0
 ) -> TercomFix:
@@ -523,6 +542,8 @@ def tercom_fix(
         R = R + jnp.diag(cell * cell) / 12.0
     if p.surface_covariance:
         R = R + _surface_covariance(Jm, best, a, b, shifts, cell, n, p.metric)
+    if p.map_error.correlated_sigma_m > 0:
+        R = R + _map_error_covariance(terrain_map, lat, lon, g, A_inv, cell, p.map_error)
     R_single = R  # one fix's own noise (its NIS); the filter's R counts reused samples once
     if p.overlap_inflation:
         R = R * max(1.0, n / p.fix_interval_samples)
@@ -564,7 +585,7 @@ def tercom_fix(
     height_accepted = accepted & ok_along[-1] & p.height_fix
     g_f = jnp.where(height_accepted, g_along[-1], 0.0)
     Rg = R @ g_f
-    var_h = g_f @ Rg + p.map_height_sigma_m**2
+    var_h = g_f @ Rg + p.map_height_sigma_m**2 + p.map_error.variance_m2
     var_h = jnp.where(height_accepted, var_h, _REJECTED_VAR_M2)
     R_ned = jnp.block([[R, -Rg[:, None]], [-Rg[None, :], var_h[None, None]]])
     # residual (INS minus fix, NED) sensitivity to the N/E velocity error: -L for N/E; the

@@ -1,7 +1,9 @@
 """Terrain maps: the TerrainMap pytree, batched sampling, loaders, synthetic terrain, roughness."""
 
 from tanjax.terrain._config import (
+    PERFECT_MAP,
     SOURCES,
+    MapErrorModel,
     TerrainConfig,
     TerrainError,
     load_file,
@@ -46,6 +48,8 @@ from tanjax.terrain._synthetic import (
 
 __all__ = [
     "PAPER_TABLE1",
+    "MapErrorModel",
+    "PERFECT_MAP",
     "PROFILE_LENGTH_M",
     "SOURCES",
     "Roughness",

@@ -2,6 +2,7 @@
 
 import dataclasses
 from pathlib import Path
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -84,6 +85,11 @@ class TerrainConfig:
         default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "seed of the map error (one map per run)"}
     )
 
+    def map_error_model(self) -> "MapErrorModel":
+        return MapErrorModel(
+            float(self.map_error_sigma_m), float(self.map_error_correlated_sigma_m), float(self.map_error_correlation_m)
+        )
+
     def __post_init__(self):
         for f in dataclasses.fields(self):
             meta, value = f.metadata, getattr(self, f.name)
@@ -151,6 +157,23 @@ def load_terrain(cfg: TerrainConfig, base_dir=None) -> TerrainMap:
     else:  # flat
         a = syn.plane_heights(shape, cfg.cell_m)
     return syn.synthetic_map(a, cfg.cell_m, **anchor)
+
+
+class MapErrorModel(NamedTuple):
+    """The navigation map's height error as the terrain-aiding methods model it (static):
+    white per post, plus an exponentially correlated part, cov = sigma_c^2 exp(-r / L)."""
+
+    white_sigma_m: float = 0.0
+    correlated_sigma_m: float = 0.0
+    correlation_m: float = 1000.0
+
+    @property
+    def variance_m2(self):
+        """The height error variance at one point."""
+        return self.white_sigma_m**2 + self.correlated_sigma_m**2
+
+
+PERFECT_MAP = MapErrorModel()  # no map error
 
 
 def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
