@@ -12,11 +12,11 @@ track (time / (tracks n^2)); asserts nothing about time.
 """
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tercom_throughput import timed  # benchmarks/ is the script's directory
 
 from tanjax import terrain
 from tanjax.tan import PmfConfig, pmf_init, pmf_predict, pmf_regrid, pmf_update
@@ -27,16 +27,6 @@ def rough_map(shape=(400, 400), corr_cells=3.0, std_m=40.0, seed=0):
     ky, kx = np.fft.fftfreq(shape[0])[:, None], np.fft.fftfreq(shape[1])[None, :]
     h = np.fft.ifft2(np.fft.fft2(z) * np.exp(-2 * (np.pi * corr_cells) ** 2 * (kx**2 + ky**2))).real
     return terrain.metric_map(500.0 + std_m * h / h.std(), np.deg2rad(39.9), np.deg2rad(32.8), 30.0, 30.0)
-
-
-def timed(f, *args, repeats):
-    jax.block_until_ready(f(*args))  # compile + warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main():
