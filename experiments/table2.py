@@ -2,7 +2,7 @@
 table next to the paper's values (markdown), also written to OUT/table2.md and .csv.
 
     python experiments/table2.py [--tracks N] [--method tercom,pmf,sitan] [--cases a,b] [--configs DIR]
-                                 [--out DIR] [--figures]
+                                 [--set k=v] [--out DIR] [--figures]
 
 With several methods, each case runs once per method (tan.method) and the table has one
 row per case and method.
@@ -74,13 +74,14 @@ def main(argv=None):
     ap.add_argument(
         "--configs", default=str(ROOT / "configs" / "table2"), help="the cases' configs (configs/realistic: map error)"
     )
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override in every case")
     args = ap.parse_args(argv)
     out = Path(args.out)
     methods = args.method.split(",")
     rows, files = [], []
     for name in args.cases.split(","):
         for method in methods:
-            overrides = [f"tan.method={method}"]
+            overrides = [f"tan.method={method}", *args.set]
             cfg = tanjax.load_config(Path(args.configs) / f"{name}.toml", overrides)
             n = args.tracks or cfg.monte_carlo.n_tracks
             path = out / (f"{name}.h5" if methods == ["tercom"] else f"{name}_{method}.h5")
