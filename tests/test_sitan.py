@@ -129,3 +129,22 @@ def test_bank_does_not_collapse_while_the_candidates_tie(north_offset):
     assert column.max() <= 1.02 * column.min()
     # The east correction is found: the column of members nearest 60 m east holds the mass.
     assert w.sum(axis=0).max() > 0.9
+
+
+def test_bank_has_no_lapack_calls():
+    """The bank's linear algebra is closed-form array arithmetic: a batched LAPACK call over
+    tracks x members splits its batch over XLA's CPU thread pool from inside a device's
+    execution, and with one device per core the two devices' runs deadlocked (SITAN at 500
+    tracks per device on two cores hung with both pool threads in lapack_dgetrf). The
+    vmapped bank update and collapse test lower to no custom call."""
+    m = _map(terrain.fractal_heights((N, N), CELL, 40.0, 600.0, seed=2))
+    lat, lon = map_centre(m)
+    P = jnp.eye(2) * 150.0**2
+    bank = jax.vmap(lambda _: sitan.bank_init(P, PARAMS))(jnp.arange(4))
+    update = jax.vmap(sitan.bank_update, (0, None, None, None, None, None, None))
+    for f, args in (
+        (update, (bank, m, lat, lon, 400.0, 4.0, PARAMS)),
+        (jax.vmap(sitan.bank_fix, (0, None)), (bank, PARAMS)),
+    ):
+        text = jax.jit(f, static_argnums=len(args) - 1).lower(*args).as_text()
+        assert "custom_call" not in text

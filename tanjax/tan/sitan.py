@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 
 from tanjax import earth, terrain
+from tanjax._linalg import cholesky2, inv2, positive_definite2, solve3
 from tanjax.filter import Linearized
 
 
@@ -151,7 +152,7 @@ class LockMonitor(NamedTuple):
 def _widened_cholesky(P_ne, min_span_m, k):
     """Cholesky factor of the N/E covariance, each axis widened so that k sigma >= min_span_m."""
     floor = (min_span_m / k) ** 2
-    return jnp.linalg.cholesky(P_ne + jnp.diag(jnp.maximum(floor - jnp.diag(P_ne), 0.0)))
+    return cholesky2(P_ne + jnp.diag(jnp.maximum(floor - jnp.diag(P_ne), 0.0)))
 
 
 def plane_fit(terrain_map: terrain.TerrainMap, lat, lon, P_ne, params: SitanParams) -> Plane:
@@ -167,7 +168,7 @@ def plane_fit(terrain_map: terrain.TerrainMap, lat, lon, P_ne, params: SitanPara
     A = jnp.concatenate([jnp.ones((m * m, 1)), d], axis=1)  # h - h0 ≈ (a - h0) + g^T d
     Aw = A * w[:, None]
     h0 = jnp.mean(h)  # centred: level ground gives a slope of exactly zero
-    coef = jnp.linalg.solve(A.T @ Aw, Aw.T @ (h - h0))
+    coef = solve3(A.T @ Aw, Aw.T @ (h - h0))
     r = h - h0 - A @ coef
     return Plane(height=h0 + coef[0], slope=coef[1:], residual_var=jnp.sum(w * r**2))
 
@@ -194,7 +195,7 @@ def bank_init(P_ne, params: SitanParams) -> Bank:
     b, k = params.bank_side, params.bank_sigma_k
     u = jnp.linspace(-k, k, b)
     U = jnp.stack(jnp.meshgrid(u, u, indexing="ij"), axis=-1).reshape(-1, 2)
-    correction = U @ jnp.linalg.cholesky(P_ne).T
+    correction = U @ cholesky2(P_ne).T
     P = jnp.broadcast_to((k / (b - 1)) ** 2 * P_ne, (b * b, 2, 2))
     return Bank(correction, P, correction, P, jnp.zeros(b * b))
 
@@ -255,13 +256,13 @@ def bank_fix(bank: Bank, params: SitanParams) -> BankFix:
     w = bank_weights(bank)
     best = jnp.argmax(w)
     d = bank.correction - bank.correction[best]
-    gate = jnp.einsum("mi,mi->m", d, jnp.linalg.solve(bank.P + bank.P[best], d[..., None])[..., 0])
+    gate = jnp.einsum("mi,mij,mj->m", d, inv2(bank.P + bank.P[best])[0], d)
     group = jnp.sum(jnp.where(gate <= _AGREE_CHI2, w, 0.0))
-    inv_post, inv_seed = jnp.linalg.inv(bank.P[best]), jnp.linalg.inv(bank.seed_P[best])
+    inv_post, inv_seed = inv2(bank.P[best])[0], inv2(bank.seed_P[best])[0]
     info = inv_post - inv_seed
-    R = jnp.linalg.inv(info)
+    R = inv2(info)[0]
     z = R @ (inv_post @ bank.correction[best] - inv_seed @ bank.seed_correction[best])
-    positive = jnp.all(jnp.linalg.eigvalsh(info) > 0)
+    positive = positive_definite2(info)
     return BankFix(collapsed=(group >= params.collapse_weight) & positive, best=best, correction=z, R=R)
 
 

@@ -79,6 +79,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tanjax import earth, terrain
+from tanjax._linalg import inv2
 
 METRICS = ("mad", "msd", "mad_demeaned", "msd_demeaned")
 _GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete in 2-3 steps
@@ -394,13 +395,6 @@ def _local_minima(J):
     return is_min
 
 
-def _inv2(M):
-    """Inverse and determinant of 2x2 matrices."""
-    det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
-    adj = jnp.stack([jnp.stack([M[..., 1, 1], -M[..., 0, 1]], -1), jnp.stack([-M[..., 1, 0], M[..., 0, 0]], -1)], -2)
-    return adj / det[..., None, None], det
-
-
 def _covariance(sigma_ne_m):
     """[2] 1-sigma (m) or [2,2] covariance (m^2) -> [2,2] covariance."""
     s = jnp.asarray(sigma_ne_m)
@@ -478,7 +472,7 @@ def tercom_fix(
     on_map = cand[w, w]  # the INS-indicated profile itself lies on the map
     shifts = jnp.arange(-w, w + 1, dtype=jnp.float64)
     if p.window_from_sigma:
-        P_inv, _ = _inv2(P)
+        P_inv, _ = inv2(P)
         vn, ve = shifts[:, None] * cell[0], shifts[None, :] * cell[1]
         q = P_inv[0, 0] * vn * vn + 2 * P_inv[0, 1] * vn * ve + P_inv[1, 1] * ve * ve
         m = p.min_window_cells
@@ -520,7 +514,7 @@ def tercom_fix(
     def gauss_newton(i, carry):
         s = carry[0]
         r, g, along = residuals(s)
-        A_inv, _ = _inv2(g.T @ g)
+        A_inv, _ = inv2(g.T @ g)
         step = (A_inv @ (g.T @ r)) / cell
         s_next = jnp.clip(s + jnp.where(jnp.isfinite(step), step, 0.0), s0 - 1, s0 + 1)
         return jnp.where(i < steps, s_next, s), r, g, along
@@ -532,7 +526,7 @@ def tercom_fix(
 
     # 4. fix noise from the curvature at the final shift
     A = g.T @ g
-    A_inv, det = _inv2(A)
+    A_inv, det = inv2(A)
     half_tr = 0.5 * (A[0, 0] + A[1, 1])
     lam_min = half_tr - jnp.sqrt(jnp.maximum(half_tr**2 - det, 0.0))
     sigma_r2 = jnp.sum(r * r) / (n - 2 - int(demean))
@@ -563,7 +557,7 @@ def tercom_fix(
 
     # 5. chi-square gate
     nu = s * cell
-    S_inv, _ = _inv2(P + R)
+    S_inv, _ = inv2(P + R)
     chi2 = nu @ S_inv @ nu
     in_gate = chi2 <= p.chi2_gate
 
@@ -638,5 +632,5 @@ def fix_nis(fix: TercomFix, fix_error_ne, vel_error_ne):
     the modelled misregistration H_vel dv, R = the fix's own noise `R_single` (2 dof: mean
     2 for honest noise)."""
     e = fix_error_ne + fix.H_vel[:2] @ vel_error_ne
-    R_inv, _ = _inv2(fix.R_single)
+    R_inv, _ = inv2(fix.R_single)
     return e @ R_inv @ e
