@@ -2,7 +2,7 @@
 of the same scenario in python-ins's feedback filter, side by side.
 
     python benchmarks/engine.py                      # all three sizes, full 650 s scenario
-    python benchmarks/engine.py --quick              # 100 and 1,000 tracks of 256 s
+    python benchmarks/engine.py --quick              # 100 and 1,000 tracks of 256 s, aided from 64 s
     python benchmarks/engine.py --tracks 100,2000 --set scenario.duration_s=320
     python benchmarks/engine.py --set aiding.tercom=[] --no-pyins   # cost without TERCOM
 
@@ -11,9 +11,10 @@ the engine pads the run to whole TERCOM fix intervals, those padded steps are no
 Each size runs in a fresh subprocess, so its peak RSS (ru_maxrss: truth, map, compiled
 program and run) is its own. There the program for the run's chunk shape is traced and
 compiled on every device by one init and one block call per device (the "compile" column,
-which so also holds one block's run), which fills the jit caches, so the timed
-`tanjax.run(..., keep_output=False)` that follows only executes ("compile in run": what
-JAX still spent compiling inside it, from `jax.monitoring`).
+which so also holds one block's run, and the posterior bound's compile), which fills the
+jit caches, so the timed `tanjax.run(..., keep_output=False)` that follows only executes
+("compile in run": what JAX still spent compiling inside it, from `jax.monitoring`; "bound
+s": one run of the bound, part of the run's time).
 tanjax spreads the tracks over all local devices (both CPU cores here); python-ins runs
 one track on one core. Wall clock is the figure; CPU time is printed with it because on a
 loaded machine the wall clock mostly measures the other processes.
@@ -44,7 +45,12 @@ _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_to_mlir_module_duration",
     "/jax/core/compile/backend_compile_duration",
 )
-QUICK = dict(tracks="100,1000", overrides=["scenario.duration_s=256"])
+# 256 s with terrain aiding from 64 s (the quickstart's starts at 250 s: a 256 s run would
+# time the pipeline without it)
+QUICK = dict(
+    tracks="100,1000",
+    overrides=["scenario.duration_s=256", "aiding.tercom=[[64.0, 256.0]]"],
+)
 
 
 def _peak_rss_mib():
@@ -93,6 +99,15 @@ def _tanjax_worker(args):
     with ThreadPoolExecutor(len(devices)) as pool:
         list(pool.map(warm, devices))
     t_compile = time.perf_counter() - t0
+    # the run's posterior bound (one recursion along the truth, whatever the track count):
+    # compiled here with the programs, then timed alone, so "bound s" is its share of a run
+    bound = lambda: jax.block_until_ready(engine.posterior_bound(shared, params, schedule, world.ground))
+    t0 = time.perf_counter()
+    bound()
+    t_compile += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    bound()
+    t_bound = time.perf_counter() - t0
     best, cpu, compiling[0] = math.inf, math.inf, 0.0
     for _ in range(args.repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -114,6 +129,7 @@ def _tanjax_worker(args):
         t_run=best,
         t_cpu=cpu,
         t_compile_in_run=compiling[0] / args.repeats,
+        t_bound=t_bound,
         rss_mib=_peak_rss_mib(),
         n_converged=int(res.summary.n_converged),
         cep50_m=float(res.summary.cep50_m),
@@ -385,6 +401,7 @@ def main():
             "chunks",
             "load",
             "compile in run s",
+            "bound s",
         )
         print("| " + " | ".join(head) + " |")
         print("|" + "|".join("---:" for _ in head) + "|")
@@ -393,7 +410,7 @@ def main():
             print(
                 f"| {r['n']:,} | {ns:.0f} | {cpu:.0f} | {r['n'] / r['t_run']:.1f} | {r['t_compile']:.1f} "
                 f"| {r['t_run']:.1f} | {r['t_cpu']:.1f} | {r['rss_mib']:.0f} | {r['n_chunks']} x {r['chunk']} "
-                f"| {r['load']:.1f} | {r['t_compile_in_run']:.2f} |"
+                f"| {r['load']:.1f} | {r['t_compile_in_run']:.2f} | {r['t_bound']:.2f} |"
             )
         print(
             "(converged / CEP50: " + ", ".join(f"{r['n_converged']}/{r['n']} {r['cep50_m']:.1f} m" for r in rows) + ")"
