@@ -73,6 +73,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tanjax import earth, terrain
+from tanjax._linalg import inv2
 
 BLURS = ("direct", "fft")
 INTERPOLATIONS = ("bilinear", "bicubic")
@@ -247,11 +248,6 @@ def _to_geodetic(lat, lon, d_n, d_e):
     return lat + d_n / r_m, lon + d_e / (r_n * jnp.cos(lat))
 
 
-def _inv2(M):
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    return jnp.array([[M[1, 1], -M[0, 1]], [-M[1, 0], M[0, 0]]]) / det
-
-
 def _eig_min2(M):
     """Least eigenvalue of a symmetric 2x2 matrix."""
     h = 0.5 * (M[0, 0] + M[1, 1])
@@ -378,7 +374,7 @@ def pmf_moments(state: PmfState) -> PmfMoments:
             [jnp.sum(p * d_n * d_e), jnp.sum(p * d_e * d_e)],
         ]
     )
-    ci = _inv2(cov + _quantisation(state.spacing))
+    ci = inv2(cov + _quantisation(state.spacing))[0]
     q = ci[0, 0] * d_n * d_n + 2 * ci[0, 1] * d_n * d_e + ci[1, 1] * d_e * d_e
     g = jnp.exp(-0.5 * (q - jnp.min(q)))
     tv = 0.5 * jnp.sum(jnp.abs(p - g / jnp.sum(g)))
@@ -395,7 +391,7 @@ def pmf_init(lat, lon, P, params: PmfParams, bias_mean=0.0, bias_var=None) -> Pm
     P = 0.5 * (jnp.asarray(P, float) + jnp.asarray(P, float).T)
     spacing = _spacing_for(P, params)
     o_n, o_e = _offsets(n, spacing)
-    Pi = _inv2(P + jnp.diag(spacing**2) * 1e-6)  # a point-like P still gives a finite inverse
+    Pi = inv2(P + jnp.diag(spacing**2) * 1e-6)[0]  # a point-like P still gives a finite inverse
     q = Pi[0, 0] * o_n[:, None] ** 2 + 2 * Pi[0, 1] * o_n[:, None] * o_e[None, :] + Pi[1, 1] * o_e[None, :] ** 2
     g = jnp.exp(-0.5 * q)
     area = spacing[0] * spacing[1] / (2 * math.pi * jnp.sqrt(jnp.linalg.det(P + jnp.diag(spacing**2) * 1e-6)))
@@ -544,14 +540,14 @@ def pmf_fix(state: PmfState, ins_lat, ins_lon, params: PmfParams) -> PmfFix:
     inert (the INS position, R = 1e12 m^2 I) unless unimodal and positive definite."""
     mom = pmf_moments(state)
     quant = _quantisation(state.spacing)
-    info_post, info_prior = _inv2(mom.cov + quant), _inv2(state.prior_cov + quant)
+    info_post, info_prior = inv2(mom.cov + quant)[0], inv2(state.prior_cov + quant)[0]
     gain = info_post - info_prior
     gain = 0.5 * (gain + gain.T)
     lam = _eig_min2(gain)
     gain_pd = (lam > params.min_gain_info) & jnp.all(jnp.isfinite(gain))
     unimodal = mom.tv <= params.unimodal_tv
     accepted = unimodal & gain_pd
-    R = _inv2(jnp.where(gain_pd, gain, jnp.eye(2)))
+    R = inv2(jnp.where(gain_pd, gain, jnp.eye(2)))[0]
     z = R @ (info_post @ mom.mean - info_prior @ state.prior_mean)
     lat, lon = _to_geodetic(state.lat, state.lon, z[0], z[1])
     r_m, r_n = earth.radii(ins_lat)
