@@ -47,3 +47,30 @@ def test_engine_sigmas_tell_the_truth(name):
     assert np.all(se[:2] < 0.1), se
     assert np.all((c.nees_ned[:2] >= 0.5) & (c.nees_ned[:2] <= 2.0)), c.nees_ned
     assert c.n_fixes > N_TRACKS  # a few accepted fixes per track at least
+
+
+@pytest.mark.slow
+def test_baro_aided_inertial_sigmas_tell_the_truth_over_hills():
+    """Before any terrain aiding, the INS aided by the barometer alone, over Terrain 1's
+    hills with the low-grade IMU: its position, velocity and attitude sigmas tell the truth
+    over 200-260 s, every axis in [0.5, 2] (the bound of the module doc, over the tracks'
+    mean (e / sigma)^2 at the window's epochs). This needs the barometer's scale factor as its
+    own random-constant state: its error sf h follows the height up and down each hill,
+    and taken as white increments of the baro error (as it was) the filter fitted the hills
+    into its tilt: over the window (e/sigma)^2 was 2.5 in E position, 2.4 in E velocity (and
+    1.95 in D) and 1.8 in N attitude, now 0.97 / 0.97 / 1.04 (every axis 0.94-1.13). The
+    window's epochs are one draw per track, nearly: the standard error of the mean is
+    sqrt(2 / 200) = 0.1 (measured at most 0.103; asserted below 0.12), so the band is more
+    than 4 standard errors from 1 on either side."""
+    cfg = tanjax.load_config(
+        ROOT / "configs" / "table2" / "terrain1_low_imu.toml",
+        overrides=["aiding.tercom=[]", "aiding.baro=[[0.0, 260.0]]", "scenario.duration_s=260.0"],
+    )
+    res = tanjax.run(cfg, n_tracks=N_TRACKS)
+    out = res.output
+    w = (res.time_s >= 200.0) & (res.time_s <= 260.0)
+    for err, sigma in ((out.pos_err, out.pos_sigma), (out.vel_err, out.vel_sigma), (out.att_err, out.att_sigma)):
+        per_track = ((err[:, w] / sigma[:, w]) ** 2).mean(axis=1)  # [n, 3]
+        nees = per_track.mean(axis=0)
+        assert np.all(per_track.std(axis=0, ddof=1) / np.sqrt(N_TRACKS) < 0.12)
+        assert np.all((nees >= 0.5) & (nees <= 2.0)), nees

@@ -38,8 +38,10 @@ def moving_estimate(seed, P=None):
     )
     if P is None:
         a = np.random.default_rng(seed).normal(size=(N, N)) * 0.3
-        P = jnp.asarray(a @ a.T + 0.05 * np.eye(N))
-    baro = filt.BaroEstimate(jnp.asarray(-0.7), jnp.asarray(2.5), jnp.asarray(349.2))
+        d = np.ones(N)
+        d[18] = 0.01  # the baro scale factor is dimensionless: sigma ~ 0.01, not ~1
+        P = jnp.asarray(d[:, None] * (a @ a.T + 0.05 * np.eye(N)) * d[None, :])
+    baro = filt.BaroEstimate(jnp.asarray(-0.7), jnp.asarray(2.5), jnp.asarray(0.004), jnp.asarray(349.2))
     return filt.Estimate(
         nav, jnp.array([1e-3, -2e-3, 5e-4]), jnp.array([1e-6, 2e-6, -3e-6]), jnp.array([35.0, 0.4]), P, baro
     )
@@ -129,10 +131,12 @@ def test_clock_and_bias_blocks_match_exact_discretisation():
     np.testing.assert_allclose(phi[15:17, 15:17], phi_c, rtol=1e-5)
     np.testing.assert_allclose(q[15:17, 15:17], q_c, rtol=1e-3)
     # the barometer error as the sensor's Gauss-Markov process (tau 500 s, sigma^2 = bias^2
-    # + atmosphere^2), plus the scale factor's (sf v_D)^2 dt at v_D = 0.8 m/s
+    # + atmosphere^2); the scale factor a random constant (no drive, no coupling)
     b = np.exp(-1.0 / 500.0)
     np.testing.assert_allclose(phi[17, 17], b, rtol=1e-6)
-    np.testing.assert_allclose(q[17, 17], 26.0 * (1 - b**2) + (0.01 * 0.8) ** 2, rtol=1e-4)
+    np.testing.assert_allclose(q[17, 17], 26.0 * (1 - b**2), rtol=1e-4)
+    np.testing.assert_array_equal(phi[18], np.eye(N)[18])
+    np.testing.assert_array_equal(q[18], 0.0)
     a = np.exp(-1.0 / 100.0)
     np.testing.assert_allclose(np.diag(phi[9:12, 9:12]), a, rtol=1e-6)
     # Q_bb of a Gauss-Markov bias: sigma^2 (1 - a^2).
@@ -174,7 +178,7 @@ def test_predicted_baro_lag_is_the_sensor_lag():
     p = filt.filter_params(filt.FilterConfig(), IMU, BARO, ODO, GPS)  # the lag of BARO, tau = 1 s
     est = moving_estimate(9)
     nav0 = est.nav._replace(h=jnp.asarray(h[0]))
-    est = est._replace(nav=nav0, baro=filt.BaroEstimate(jnp.asarray(0.0), jnp.asarray(0.0), nav0.h))
+    est = est._replace(nav=nav0, baro=filt.BaroEstimate(jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0), nav0.h))
     state = sensors.init_baro(jax.random.PRNGKey(0), baro)
     state, _ = sensors.baro_measure(state, baro, jnp.zeros(2), h[0], 1.0)  # the sensor starts settled at h[0]
     f, w = jnp.array([0.0, 0.0, -9.8]), jnp.zeros(3)
@@ -237,6 +241,18 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     assert np.abs(J).max() > 0.5
 
 
+def test_position_fix_carries_its_misregistration_rows():
+    """A fix of a position behind the last (TERCOM's profile): H = [I 0] with H_vel in the
+    N/E velocity columns and H_err added over the whole state, exactly as given."""
+    est = moving_estimate(2)
+    rng = np.random.default_rng(1)
+    H_vel, H_err = rng.normal(size=(3, 2)), rng.normal(size=(3, N))
+    fix = filt.PositionFix(est.nav.lat, est.nav.lon, jnp.eye(3), est.nav.h, jnp.asarray(H_vel), jnp.asarray(H_err))
+    H = np.eye(3, N)
+    H[:, 3:5] = H_vel
+    np.testing.assert_array_equal(np.asarray(filt.position_fix_model(est, fix).H), H + H_err)
+
+
 def test_initial_errors_and_feedback_conventions():
     """init_estimate draws errors with the configured sigmas, measured exactly as the
     engine measures errors (NED offset estimate minus truth, rotation vector of
@@ -268,7 +284,6 @@ def test_initial_errors_and_feedback_conventions():
     # 4000 draws: the sample sigma is within 4 sigma of the 1/sqrt(2n) = 1.1 % sampling error.
     np.testing.assert_allclose(err.std(0), np.asarray(p.init_sigma[:9]), rtol=0.045)
     P0 = np.diag(np.asarray(p.init_sigma) ** 2)
-    P0[17, 17] += (BARO.scale_factor_sigma * float(est.nav.h[0])) ** 2  # the scale factor at the start height
     np.testing.assert_allclose(np.asarray(est.P[0]), P0, rtol=1e-15)
     # Feedback with the drawn error gives back the truth.
     first = jax.tree.map(lambda a: a[0], est)
@@ -398,17 +413,17 @@ def test_filter_params_follow_the_sensor_models():
     assert np.isinf(p.noise.accel_bias_tau).all()
     np.testing.assert_allclose(p.noise.gyro_bias_psd, 2 * imu.gyro_gm_sigma**2 / imu.gyro_gm_tau)
     np.testing.assert_allclose(p.noise.clock_drift_psd, 2 * gps.clock_drift_sigma**2 / gps.clock_drift_tau)
-    # the barometer error state: bias + atmosphere, driven by the atmospheric Gauss-Markov
-    # drive and the scale factor's sf^2 v_D^2 dt; R is the white noise alone
+    # the barometer error states: bias + atmosphere, driven by the atmospheric Gauss-Markov
+    # drive, and the scale factor, a random constant; R is the white noise alone
     np.testing.assert_allclose(p.init_sigma[17], np.hypot(5.0, 1.0))
+    np.testing.assert_allclose(p.init_sigma[18], 0.01)
     np.testing.assert_allclose(p.noise.baro_bias_psd, 2 * 1.0**2 / 500.0)
     assert np.isinf(p.noise.baro_bias_tau) and float(p.baro_scale_sigma) == 0.0
-    np.testing.assert_allclose(p.noise.baro_scale_var, 0.01**2 / 1.0)
     np.testing.assert_allclose(p.baro_sigma, 0.5)
     # the paper's 17-state form: no state (zero variance and drive), the errors as white noise
     paper = filt.filter_params(filt.FilterConfig(baro_bias_state=False), imu, BARO, ODO, gps)
     assert float(paper.init_sigma[17]) == 0.0 and float(paper.noise.baro_bias_psd) == 0.0
-    assert float(paper.noise.baro_scale_var) == 0.0 and float(paper.baro_state_scale_sigma) == 0.0
+    assert float(paper.init_sigma[18]) == 0.0
     np.testing.assert_allclose(paper.baro_sigma, np.sqrt(0.5**2 + 5.0**2 + 1.0**2))
     np.testing.assert_allclose(paper.baro_scale_sigma, 0.01)
     np.testing.assert_allclose(p.pseudorange_sigma, np.hypot(gps.noise_sigma, gps.range_error_sigma))
@@ -433,7 +448,7 @@ def test_baro_vertical_only_masks_the_gain_and_keeps_joseph_exact():
     lin = filt.baro_model(est, h_baro, p)
     P, H, R = np.asarray(est.P), np.asarray(lin.H), float(lin.R[0])
     K = P @ H.T / (H @ P @ H.T + R)
-    K[~np.isin(np.arange(N), (2, 5, 17))] = 0.0
+    K[~np.isin(np.arange(N), (2, 5, 17, 18))] = 0.0
     A = np.eye(N) - K @ H
     np.testing.assert_allclose(new.P, A @ P @ A.T + R * K @ K.T, rtol=1e-10, atol=1e-12)
     # horizontal position, attitude, biases and clock are untouched; height moved

@@ -437,38 +437,48 @@ def test_config():
         TercomConfig(window_cells=5, exclusion_cells=2, min_window_cells=6)
 
 
-def test_fix_carries_its_velocity_misregistration():
-    """A profile laid by an INS whose velocity is wrong by dv: point k is off by
-    dp_N - (N - 1 - k) dt dv, so the best shift does not return dp_N but dp_N - L dv, L the
-    information-weighted profile age; the fix says so (H_vel = -L), and the residual INS
-    minus fix matches dp_N + H_vel dv to the map's nonlinearity over the shear (bilinear
-    patches: 0.6 m measured here, tolerance 1.5 m), while ignoring dv would be off by
-    |L dv| (15.7 m measured; asserted > 10 m)."""
+@pytest.mark.parametrize("fit_drift", [False, True])
+def test_fix_carries_its_misregistration(fit_drift):
+    """A profile laid by an INS whose velocity is wrong by dv and whose acceleration is wrong
+    by a: point k, tau_k = (N - 1 - k) dt before the last, is off by dp_N - tau_k dv +
+    tau_k^2 a / 2. The residual INS minus fix is then dp_N + H_vel dv + H_acc a, H_vel = -L,
+    H_acc = L2 (the information-weighted moments of the profile's age), to the map's
+    nonlinearity over the shear (bilinear patches: at most 0.61 m measured, tolerance 1 m).
+    Fitting the shift alone, ignoring dv or a would be off by |L dv| (15.3 m measured;
+    asserted > 10 m) and |L2 a| (4.9 m; > 3 m); fitting the drift with it (`fit_drift`)
+    absorbs the velocity error: the fix is the last point's error to 0.01 m (asserted < 0.1
+    m) and only the curvature's 0.73 m remains, in H_acc."""
     from tanjax.tan import Profile
 
     row, col = track()
     dt = 1.0
     dp = np.array([40.0, -25.0])  # m, N/E error at the last point
     dv = np.array([0.6, -0.5])  # m/s
+    acc = np.array([0.01, -0.008])  # m/s^2
     age = (N - 1 - np.arange(N))[:, None] * dt
-    err = dp[None] - age * dv[None]  # INS minus truth at each point (m)
-    lat, lon = geo(ROUGH, row + err[:, 0] / CELL_M, col + err[:, 1] / CELL_M)
     h = truth_heights(ROUGH, row, col)
-    prof = Profile(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(h), jnp.asarray(N, jnp.int32), jnp.asarray(0))
+    params = PARAMS._replace(fit_drift=fit_drift)
     P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 1.0, 1.0]))
-    fix = jax.jit(tercom_fix, static_argnums=2)(ROUGH, prof, PARAMS, P_pv[:2, :2], P_pv, dt)
-    assert bool(fix.accepted)
-    residual = np.asarray(earth.geodetic_to_ned_offset(fix.lat, fix.lon, 0.0, lat[-1], lon[-1], 0.0))[:2]
-    model = dp + np.asarray(fix.H_vel)[:2] @ dv
-    shear = np.linalg.norm(residual - dp)
-    assert shear > 10.0, shear
-    assert np.linalg.norm(residual - model) < 1.5, (residual, model)
-    # the D row: the map height at a fix L dv off is g^T L dv off (g the last point's gradient)
-    np.testing.assert_allclose(
-        np.asarray(fix.H_vel)[2],
-        -np.asarray(fix.H_vel)[:2].T @ np.asarray(terrain.gradient(ROUGH, fix.lat, fix.lon)[0]),
-        rtol=1e-9,
-    )
+    run = jax.jit(tercom_fix, static_argnums=2)
+    for v, a in ((dv, 0.0 * acc), (dv, acc)):
+        err = dp[None] - age * v[None] + 0.5 * age**2 * a[None]  # INS minus truth at each point (m)
+        lat, lon = geo(ROUGH, row + err[:, 0] / CELL_M, col + err[:, 1] / CELL_M)
+        prof = Profile(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(h), jnp.asarray(N, jnp.int32), jnp.asarray(0))
+        fix = run(ROUGH, prof, params, P_pv[:2, :2], P_pv, dt)
+        assert bool(fix.accepted)
+        residual = np.asarray(earth.geodetic_to_ned_offset(fix.lat, fix.lon, 0.0, lat[-1], lon[-1], 0.0))[:2]
+        H_vel, H_acc = np.asarray(fix.H_vel), np.asarray(fix.H_acc)
+        model = dp + H_vel[:2] @ v + H_acc[:2] @ a
+        assert np.linalg.norm(residual - model) < 1.0, (residual, model)
+        if not fit_drift:
+            assert np.linalg.norm(H_vel[:2] @ v) > 10.0
+            assert np.linalg.norm(H_acc[:2] @ a) > 3.0 or not a.any()
+        elif not a.any():
+            assert np.linalg.norm(residual - dp) < 0.1, residual - dp
+        # the D rows: the map height at a fix off by delta is g^T delta off (g the last point's gradient)
+        g = np.asarray(terrain.gradient(ROUGH, fix.lat, fix.lon)[0])
+        np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-9, atol=1e-12)
 
 
 def test_integrity_monitor_reopens_after_gate_only_failures():

@@ -96,7 +96,8 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
     nav_prior = est.nav
     if method.height_fix:  # N/E/D fix: the vertical channel from the map
-        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel)
+        H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)
+        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel, H_err)
         est, info = filt.update_position_fix(est, fix3, params.filter, enabled & fix.accepted & fix.height_accepted)
     else:
         est, info = filt.update_position_fix(est, fix, params.filter, enabled & fix.accepted)

@@ -1,9 +1,11 @@
 """Error-state Kalman filter integrated with the strapdown INS (paper section 5): the paper's
-17 states and a barometer error state (`baro_bias_state`; off, the paper's 17-state form).
+17 states and the barometer's error and scale factor (`baro_bias_state`; off, the paper's
+17-state form).
 
 Error state (estimate minus truth): position NED (m) 0:3, velocity NED (m/s) 3:6,
 attitude error phi (rad, C^_bn = exp([phi x]) C_bn) 6:9, accelerometer bias 9:12, gyro
-drift 12:15, receiver clock bias (m) 15, clock drift (m/s) 16, barometer error (m) 17.
+drift 12:15, receiver clock bias (m) 15, clock drift (m/s) 16, barometer error (m) 17,
+barometer scale factor (-) 18.
 Closed loop: every update feeds its error estimate back into the INS, the bias, clock and
 barometer estimates and resets the error state, so an `Estimate` carries only the corrected
 states and P.
@@ -37,7 +39,14 @@ from tanjax.filter._measurements import (
     update_position_fix,
     update_pseudoranges,
 )
-from tanjax.filter._model import N_STATES, ProcessNoise, discretize, error_dynamics, transition
+from tanjax.filter._model import (
+    N_STATES,
+    ProcessNoise,
+    discretize,
+    error_dynamics,
+    horizontal_acceleration_jacobian,
+    transition,
+)
 from tanjax.filter._predict import predict
 from tanjax.filter._state import BaroEstimate, Estimate, correct_nav, feedback, init_estimate, widen_position
 from tanjax.filter._update import Linearized, UpdateInfo, error_update
@@ -59,6 +68,7 @@ __all__ = [
     "correct_nav",
     "discretize",
     "error_dynamics",
+    "horizontal_acceleration_jacobian",
     "error_update",
     "feedback",
     "filter_params",

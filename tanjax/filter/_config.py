@@ -74,8 +74,9 @@ class FilterConfig:
     baro_bias_state: bool = field(
         default=True,
         metadata={
-            "doc": "the barometer's bias, atmospheric and scale-factor errors as one error "
-            "state (random constant + the atmospheric Gauss-Markov drive, as bias_model says), "
+            "doc": "the barometer's bias and atmospheric error as one error state (random "
+            "constant + the atmospheric Gauss-Markov drive, as bias_model says) and its scale "
+            "factor as another (a random constant, its error sf h following the height), "
             "observable through TERCOM's map heights; false: the paper's 17-state filter, "
             "which takes them as white noise"
         },
@@ -114,7 +115,7 @@ class FilterConfig:
 class FilterParams(NamedTuple):
     """SI parameters of the filter (a pytree of arrays, shared by all tracks)."""
 
-    init_sigma: jax.Array  # [18] initial 1-sigma of the error state
+    init_sigma: jax.Array  # [19] initial 1-sigma of the error state
     draw_initial_errors: jax.Array  # () bool
     noise: ProcessNoise
     odometer_sigma: jax.Array  # () m/s, white noise
@@ -122,9 +123,8 @@ class FilterParams(NamedTuple):
     nonholonomic_sigma: jax.Array  # () m/s
     baro_sigma: jax.Array  # () m, height-independent part of the baro error
     baro_scale_sigma: jax.Array  # () -, baro scale-factor error (R grows with (sigma h)^2)
-    baro_state_scale_sigma: jax.Array  # () -, scale factor in the baro error state (0: none)
     baro_delay_tau: jax.Array  # () s, baro first-order lag time constant
-    baro_gain_mask: jax.Array  # [18] bool, states the baro update may correct
+    baro_gain_mask: jax.Array  # [19] bool, states the baro update may correct
     pseudorange_sigma: jax.Array  # () m
     gate_threshold: jax.Array  # [MAX_GATE_ROWS + 1] chi2 quantile per number of rows
 
@@ -154,7 +154,7 @@ class NoiseModel(NamedTuple):
 
     accel_bias: tuple  # (initial sigma, tau, driving PSD)
     gyro_bias: tuple
-    baro_bias: tuple  # state 17: (initial sigma, tau, driving PSD, scale-factor sigma); zeros without it
+    baro_bias: tuple  # states 17, 18: (initial sigma, tau, driving PSD, scale-factor sigma); zeros without
     baro: tuple  # the baro update's (sigma, scale-factor sigma)
     odometer: tuple  # (sigma, scale-factor sigma)
     pseudorange_sigma: float
@@ -212,8 +212,9 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
     Measurement noise: the odometer's white noise and scale factor (R = sigma^2 +
     (sigma_s v)^2); the barometer's white noise, its device lag in the predicted reading
     (`BaroEstimate`), and its bias, atmospheric and scale-factor errors either as error
-    state 17 (`baro_bias_state`: P0 = bias^2 + atm^2 + (sf h0)^2, driven by the atmospheric
-    Gauss-Markov noise and by sf^2 v_D^2 dt per epoch) or, in the paper's 17-state form, as
+    states (`baro_bias_state`: state 17 the bias and atmospheric error, P0 = bias^2 + atm^2,
+    driven by the atmospheric Gauss-Markov noise; state 18 the scale factor, a random
+    constant of the sensor's sigma) or, in the paper's 17-state form, as
     white noise (bias and atmosphere added in variance, (sigma_sf h)^2); the pseudorange
     code noise and lumped range error added in variance. The time-correlated parts taken
     as white (odometer scale factor, lumped range errors, and the baro errors without
@@ -231,7 +232,7 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         + [t, t, hd]
         + [a_sig] * 3
         + [g_sig] * 3
-        + [gps.clock_bias_sigma, gps.clock_drift_sigma, b_sig]
+        + [gps.clock_bias_sigma, gps.clock_drift_sigma, b_sig, state_scale]
     )
     three = lambda x: jnp.full(3, x, dtype=jnp.float64)
     f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)
@@ -247,7 +248,6 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         clock_drift_psd=f64(2.0 * gps.clock_drift_sigma**2 / gps.clock_drift_tau * cfg.clock_psd_factor),
         baro_bias_tau=f64(b_tau),
         baro_bias_psd=f64(b_psd),
-        baro_scale_var=f64(state_scale**2 / cfg.rate_hz),
     )
     return FilterParams(
         init_sigma=jnp.asarray(init_sigma),
@@ -258,9 +258,8 @@ def filter_params(cfg: FilterConfig, imu, baro, odo, gps) -> FilterParams:
         nonholonomic_sigma=f64(cfg.nonholonomic_sigma_mps),
         baro_sigma=f64(baro_sigma),
         baro_scale_sigma=f64(baro_scale),
-        baro_state_scale_sigma=f64(state_scale),
         baro_delay_tau=f64(baro.delay_tau),
-        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5, 17)) | (not cfg.baro_vertical_only)),
+        baro_gain_mask=jnp.asarray(np.isin(np.arange(N_STATES), (2, 5, 17, 18)) | (not cfg.baro_vertical_only)),
         pseudorange_sigma=f64(pr_sigma),
         gate_threshold=gate_thresholds(cfg.gate_probability),
     )

@@ -55,8 +55,9 @@ def nonholonomic_model(est, params) -> Linearized:
 def baro_model(est, h_baro, params) -> Linearized:
     """Barometric altitude through the sensor's lag (see `update_baro`)."""
     nav = est.nav
-    residual = (nav.h + est.baro.lag + est.baro.bias - h_baro)[None]
-    H = _row({2: -1.0, 5: params.baro_delay_tau, 17: 1.0})
+    b = est.baro
+    residual = (nav.h * (1.0 + b.scale) + b.lag + b.bias - h_baro)[None]
+    H = _row({2: -(1.0 + b.scale), 5: params.baro_delay_tau, 17: 1.0, 18: nav.h})
     R = jnp.reshape(params.baro_sigma**2 + (params.baro_scale_sigma * nav.h) ** 2, (1,))
     return Linearized(residual, H, R, _all(1), params.baro_gain_mask)
 
@@ -70,6 +71,8 @@ def position_fix_model(est, fix) -> Linearized:
     H = jnp.eye(n, N_STATES)
     if fix.H_vel is not None:
         H = H.at[:, 3:5].set(fix.H_vel[:n])
+    if fix.H_err is not None:
+        H = H + fix.H_err[:n]
     return Linearized(residual, H, fix.R, _all(n))
 
 
@@ -100,18 +103,23 @@ def update_nonholonomic(est, params, enabled):
 
 
 def baro_altitude(est, h_baro):
-    """The altitude a barometer reading h_baro says: its lag and estimated error removed."""
-    return h_baro - est.baro.lag - est.baro.bias
+    """The altitude a barometer reading h_baro says: its lag and estimated errors removed,
+    h = (h_baro - lag - bias) / (1 + scale)."""
+    return (h_baro - est.baro.lag - est.baro.bias) / (1.0 + est.baro.scale)
 
 
 def update_baro(est, h_baro, params, enabled):
     """Barometric altitude (m), read through the sensor's first-order lag and error:
-    predicted h^ + lag^ + b^ (`BaroEstimate`, the lag in the sensor's exact discrete
-    form), H = [-1 on dp_D, tau_dy on dv_D, 1 on the baro error state 17].
+    predicted h^ (1 + s^) + lag^ + b^ (`BaroEstimate`, the lag in the sensor's exact discrete
+    form), H = [-(1 + s^) on dp_D, tau_dy on dv_D, 1 on the baro error state 17, h^ on the
+    scale factor, state 18].
 
-    With `baro_bias_state` the bias, atmospheric and scale-factor errors are state 17 and
-    R = noise^2; in the paper's 17-state form they enter as white noise, R = baro_sigma^2
-    + (baro_scale_sigma h^)^2 (see `filter_params`). With `baro_vertical_only` the update
+    With `baro_bias_state` the bias and atmospheric errors are state 17, the scale factor
+    state 18 (a constant: its error sf h follows the height up and down a hill, which white
+    increments of state 17 would not; with them the filter fitted the hills into its tilt and
+    its horizontal errors outgrew their sigmas) and R = noise^2; in the paper's 17-state
+    form they enter as white noise, R = baro_sigma^2 + (baro_scale_sigma h^)^2 (see
+    `filter_params`). With `baro_vertical_only` the update
     corrects the down position and velocity alone (see `error_update`'s gain mask)."""
     return error_update(est, baro_model(est, h_baro, params), enabled, params)
 
@@ -125,6 +133,7 @@ class PositionFix(NamedTuple):
     R: jax.Array
     h: jax.Array | None = None
     H_vel: jax.Array | None = None  # [n, 2] sensitivity to the N/E velocity error (s)
+    H_err: jax.Array | None = None  # [n, N_STATES] further sensitivity to the error state
 
 
 def update_position_fix(est, fix, params, enabled):

@@ -10,7 +10,8 @@ Error state x (17), every entry estimate minus truth:
     12:15 dbg   gyro drift estimate error (rad/s)
     15    dcb   receiver clock bias error (m)
     16    dcd   receiver clock drift error (m/s)
-    17    dbb   barometer error estimate error (m): bias + atmospheric + scale factor x h
+    17    dbb   barometer error estimate error (m): bias + atmospheric
+    18    dsf   barometer scale-factor estimate error (-): the reading's error sf h
 
 The INS is compensated with the bias estimates (f^ = f_meas - b^_a, w^ = w_meas - b^_g),
 so the residual IMU errors are -dba + w_a and -dbg + w_g. With w_in = w_ie + w_en,
@@ -25,11 +26,12 @@ relative terms of order e^2 v / R, are neglected):
     phi'   = -w_in x phi - dw_ie - dw_en - C_bn dbg + C_bn w_g
     dba'   = -dba / tau_a + w_ba,     dbg' = -dbg / tau_g + w_bg   (tau = inf: random walk)
     dcb'   = dcd + w_cb,              dcd' = -dcd / tau_c + w_cd   (paper eq. 9)
-    dbb'   = -dbb / tau_b + w_b + sf w_h    (w_b: the atmospheric drive; the scale factor's
-             change sf dh = sf v_D dt taken as a white increment of variance sf^2 v_D^2 dt_f)
+    dbb'   = -dbb / tau_b + w_b               (w_b: the atmospheric drive)
+    dsf'   = 0                                (a random constant: its error sf h follows the
+                                               height, h enters through the baro update's H)
 
-With `baro_bias_state` off (the paper's 17-state form) state 17 has zero variance and zero
-driving noise, so it never moves and the filter is the paper's 17-state filter.
+With `baro_bias_state` off (the paper's 17-state form) states 17 and 18 have zero variance
+and zero driving noise, so they never move and the filter is the paper's 17-state filter.
 
 where dw_ie = Omega [-sin L, 0, -cos L] dp_N / R_m, dw_en is the differential of
 [v_E / R_n, -v_N / R_m, -v_E tan L / R_n] in (v, dp_N, dp_D), and the normal-gravity
@@ -45,8 +47,8 @@ import jax.numpy as jnp
 from tanjax import earth, ins
 from tanjax.rotations import mat3, matvec3, rotvec_exp, skew
 
-N_STATES = 18
-POS, VEL, ATT, ACCEL_BIAS, GYRO_BIAS, CLOCK, BARO = (
+N_STATES = 19
+POS, VEL, ATT, ACCEL_BIAS, GYRO_BIAS, CLOCK, BARO, BARO_SCALE = (
     slice(0, 3),
     slice(3, 6),
     slice(6, 9),
@@ -54,6 +56,7 @@ POS, VEL, ATT, ACCEL_BIAS, GYRO_BIAS, CLOCK, BARO = (
     slice(12, 15),
     slice(15, 17),
     slice(17, 18),
+    slice(18, 19),
 )
 
 
@@ -71,7 +74,6 @@ class ProcessNoise(NamedTuple):
     clock_drift_psd: jax.Array  # () (m^2/s^3)
     baro_bias_tau: jax.Array  # () barometer error correlation time (s); inf = random walk
     baro_bias_psd: jax.Array  # () (m^2/s)
-    baro_scale_var: jax.Array  # () sf^2 dt_f (s): variance rate per (m/s)^2 of v_D
 
 
 def _rate_jacobians(nav, rm, rn):
@@ -109,7 +111,7 @@ def _position_jacobian(nav, rm, rn):
 
 
 def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
-    """Continuous-time F [18, 18] and the driving-noise density G Q_c G^T [18, 18].
+    """Continuous-time F [19, 19] and the driving-noise density G Q_c G^T [19, 19].
 
     `nav` supplies position and velocity; `C_bn` and `f_b` the attitude and specific force
     the couplings use (the epoch-mean values, see `transition`).
@@ -126,14 +128,15 @@ def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
     f_vp = mat3(v_x, 2.0 * w_ie_p + w_en_p) + dg_dp
     f_vv = -skew(2.0 * rates.w_ie + rates.w_en) + mat3(v_x, w_en_v)
     z3 = jnp.zeros((3, 3))
-    z32, z23 = z3, z3  # the last block: clock bias, clock drift, baro error
+    z32, z23 = jnp.zeros((3, 4)), jnp.zeros((4, 3))  # the last block: clock bias, drift, baro error, scale
     diag = lambda x: x * jnp.eye(3)
     zero = jnp.zeros(())
     clock = jnp.stack(
         [
-            jnp.stack([zero, zero + 1.0, zero]),
-            jnp.stack([zero, -1.0 / noise.clock_drift_tau, zero]),
-            jnp.stack([zero, zero, -1.0 / noise.baro_bias_tau]),
+            jnp.stack([zero, zero + 1.0, zero, zero]),
+            jnp.stack([zero, -1.0 / noise.clock_drift_tau, zero, zero]),
+            jnp.stack([zero, zero, -1.0 / noise.baro_bias_tau, zero]),
+            jnp.stack([zero, zero, zero, zero]),
         ]
     )
     F = jnp.block(
@@ -147,8 +150,7 @@ def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
         ]
     )
     C_t = C_bn.T
-    baro_q = noise.baro_bias_psd + noise.baro_scale_var * nav.v_ned[2] ** 2
-    clock_q = jnp.diag(jnp.stack([noise.clock_bias_psd, noise.clock_drift_psd, baro_q]))
+    clock_q = jnp.diag(jnp.stack([noise.clock_bias_psd, noise.clock_drift_psd, noise.baro_bias_psd, zero]))
     Qc = jax.scipy.linalg.block_diag(
         z3,
         mat3(C_bn * noise.vrw_psd, C_t),
@@ -158,6 +160,16 @@ def error_dynamics(nav, C_bn, f_b, noise: ProcessNoise):
         clock_q,
     )
     return F, Qc
+
+
+def horizontal_acceleration_jacobian(nav):
+    """d(dv_N, dv_E)'/dx [2, N_STATES]: the N/E rows of the velocity-error rate for a vehicle
+    whose specific force is gravity's reaction (f^n = -g e_D, no acceleration): the tilt and
+    the accelerometer bias terms, g (-phi_E, phi_N) - (C_bn dba)_NE."""
+    g = earth.gravity(nav.lat, nav.h)
+    J = jnp.zeros((2, N_STATES))
+    J = J.at[0, 7].set(-g).at[1, 6].set(g)
+    return J.at[:, 9:12].set(-nav.C_bn[:2])
 
 
 def discretize(F, Qc, dt):

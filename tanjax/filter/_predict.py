@@ -37,5 +37,5 @@ def predict(est: Estimate, f_b_mean, w_ib_mean, dt, params) -> Estimate:
         matvec3(phi[GYRO_BIAS, GYRO_BIAS], est.gyro_bias),
         phi[CLOCK, CLOCK] @ est.clock,
         0.5 * (P + P.T),
-        BaroEstimate(lag, phi[17, 17] * b.bias, est.nav.h),
+        BaroEstimate(lag, phi[17, 17] * b.bias, b.scale, est.nav.h),
     )

@@ -11,12 +11,13 @@ from tanjax.rotations import mat3, rotvec_exp
 
 
 class BaroEstimate(NamedTuple):
-    """The barometer as the filter predicts it: its reading is h + lag + bias (+ noise).
+    """The barometer as the filter predicts it: its reading is h + lag + bias + scale h (+ noise).
 
     lag: the first-order device lag error h_lag - h (m), propagated with the sensor's own
     exact discrete form (`tanjax.sensors.baro_measure`) from the INS height change over
-    each epoch; bias: the estimate of the barometer error state 17 (bias, atmospheric
-    error, scale factor x h; zero for ever in the paper's 17-state form); h_ref: the INS
+    each epoch; bias: the estimate of the barometer error state 17 (bias and atmospheric
+    error), scale: of the scale factor, state 18 (both zero for ever in the paper's 17-state
+    form); h_ref: the INS
     height at the end of the last epoch, moved with every correction, so the lag sees the
     INS's propagation, not its corrections (NaN before the first epoch: the first reading
     takes the rate as zero, as the sensor model does, which starts settled).
@@ -24,6 +25,7 @@ class BaroEstimate(NamedTuple):
 
     lag: jax.Array
     bias: jax.Array
+    scale: jax.Array
     h_ref: jax.Array
 
 
@@ -39,7 +41,7 @@ class Estimate(NamedTuple):
     accel_bias: jax.Array  # [3] m/s^2, subtracted from the measured specific force
     gyro_bias: jax.Array  # [3] rad/s, subtracted from the measured angular rate
     clock: jax.Array  # [2] receiver clock bias (m), drift (m/s)
-    P: jax.Array  # [18, 18]
+    P: jax.Array  # [19, 19]
     baro: BaroEstimate
 
 
@@ -55,7 +57,7 @@ def correct_nav(nav: NavState, dx) -> NavState:
 
 
 def feedback(est: Estimate, dx, P, params) -> Estimate:
-    """Closed loop: subtract the estimated error dx [18] from the INS, the bias, clock and
+    """Closed loop: subtract the estimated error dx [19] from the INS, the bias, clock and
     barometer estimates, and reset the error state to zero (P, the posterior, is kept as
     it is: the reset Jacobian differs from I by the second-order term [phi x] / 2).
 
@@ -68,15 +70,14 @@ def feedback(est: Estimate, dx, P, params) -> Estimate:
         est.gyro_bias - dx[12:15],
         est.clock - dx[15:17],
         P,
-        BaroEstimate(b.lag - params.baro_delay_tau * dx[5], b.bias - dx[17], b.h_ref + dx[2]),
+        BaroEstimate(b.lag - params.baro_delay_tau * dx[5], b.bias - dx[17], b.scale - dx[18], b.h_ref + dx[2]),
     )
 
 
 def init_estimate(key, true_nav: NavState, params) -> Estimate:
     """Initial estimate of one track: the truth plus errors drawn from the initial
     1-sigma (when `params.draw_initial_errors`), zero bias, clock, lag and barometer
-    estimates, and P0 = diag(init_sigma^2), the barometer's scale factor at the initial
-    height added to its error variance (state 17).
+    estimates, and P0 = diag(init_sigma^2).
 
     Only position, velocity and attitude errors are drawn here; the bias and clock errors
     are the negated true sensor errors that the sensor models draw from the same sigmas.
@@ -84,11 +85,10 @@ def init_estimate(key, true_nav: NavState, params) -> Estimate:
     e = jax.random.normal(key, (9,)) * params.init_sigma[:9]
     e = jnp.where(params.draw_initial_errors, e, 0.0)
     nav = correct_nav(true_nav, -e)
-    P0 = jnp.diag(params.init_sigma**2).at[17, 17].add((params.baro_state_scale_sigma * nav.h) ** 2)
+    P0 = jnp.diag(params.init_sigma**2)
     zero = jnp.zeros(())
-    return Estimate(
-        nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, BaroEstimate(zero, zero, jnp.full((), jnp.nan, zero.dtype))
-    )
+    baro = BaroEstimate(zero, zero, zero, jnp.full((), jnp.nan, zero.dtype))
+    return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, baro)
 
 
 def widen_position(est: Estimate, C, enabled) -> Estimate:

@@ -30,34 +30,43 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    is not on the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
 3. Sub-cell refinement: Gauss-Newton on the continuous bilinear-map least-squares
-   criterion (demeaned when the metric is), from the best whole-cell shift s0,
+   criterion (demeaned when the metric is), from the best whole-cell shift s0, over the
+   shift s and, with `fit_drift`, the profile's drift d (point k, Delta_k samples before
+   the last, sits at x_k + s - Delta_k d: the INS velocity error over the profile, which
+   was laid at INS positions whose error changed along it),
 
-       r_k = h_meas_k - h_map(x_k + s),  g_k = grad h_map(x_k + s)  (m/m, N/E),
-       s <- s + (sum g g^T)^-1 sum g r,   |s - s0| <= 1 cell per axis,
+       r_k = h_meas_k - h_map(x_k + s - Delta_k d),  g_k = grad h_map(...)  (m/m, N/E),
+       G = [g_k],  D = [-Delta_k g_k],   (s, d) <- the least squares of r + D d on (G, D)
+       with the prior d ~ N(0, dt^2 P_vv) of the filter's velocity error (weighted by
+       sigma_r^2), |s - s0| <= 1 cell, |d| (N - 1) <= 3 cells per axis,
 
-   (r, g centred when demeaned). A parabola through the 3-point metric is biased on a
+   (r, G, D centred when demeaned). A parabola through the 3-point metric is biased on a
    bilinear map: the metric is a different quadratic on each side of an exact match, so
    the vertex moves off it; Gauss-Newton has zero residual there and stays.
-4. Fix noise (the Gauss-Newton curvature of the MSD surface, the Cramer-Rao form):
+4. Fix noise, with K [2, N] the shift's gain on the residuals (the drift eliminated by its
+   Schur complement, `_normal`; K = (G^T G)^-1 G^T for the shift alone):
 
-       R = sigma_r^2 (sum g g^T)^-1 + [quantisation diag(dN^2, dE^2)/12 if not subcell]
-           + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - demeaned)
+       R = sigma_r^2 K K^T + [quantisation diag(dN^2, dE^2)/12 if not subcell]
+           + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - 2 fit_drift - demeaned)
 
-   at the final shift; dN, dE = the cell size in metres at the last point; with a
+   at the final estimate; dN, dE = the cell size in metres at the last point; with a
    correlated map error (`map_error`, the terrain config's) plus its effect through the
-   gradients, A^-1 G^T C G A^-1 (`_map_error_covariance`); with
+   gradients, K C K^T (`_map_error_covariance`); with
    `surface_covariance` plus the spread of the whole-cell shifts under the profile's
    likelihood (`_surface_covariance`: flat valleys, near-equal minima); R_single is this
    one fix's noise, and R = R_single x profile_length / fix_interval_samples with
-   `overlap_inflation`, so fixes that share samples count them once. With the filter's
-   position/velocity covariance the fix also carries H_vel, its sensitivity to the
-   velocity error: the profile was laid at INS positions whose error changed along it,
-   so the best shift measures the position L dv behind the last point (L the
-   information-weighted profile age, step 4b); the gate then uses the covariance of
-   that. A singular
-   curvature rejects the fix: the least eigenvalue of sum g g^T (centred) must exceed
-   1e-6 sum |g|^2 (uncentred), so flat ground, a plane (the centred gradients of a
-   plane are rounding) and one-dimensional ridges give no fix.
+   `overlap_inflation`, so fixes that share samples count them once. A singular
+   curvature rejects the fix: the least eigenvalue of the shift's information (centred,
+   the drift marginalised) must exceed 1e-6 sum |g|^2 (uncentred), so flat ground, a
+   plane (the centred gradients of a plane are rounding) and one-dimensional ridges give
+   no fix.
+4b. The misregistration left in the shift: a velocity error dv and an acceleration error a
+   put point k at dp_N - tau_k dv + tau_k^2 a / 2 (tau_k = Delta_k dt), so the shift
+   measures dp_N - L dv + L2 a, L = dt K (Delta g), L2 = dt^2 K (Delta^2 g) / 2 (g
+   uncentred: the information-weighted moments of the profile's age); the fix carries
+   H_vel = -L and H_acc = L2 (the engine maps a onto the tilt and accelerometer-bias
+   states, `filter.horizontal_acceleration_jacobian`), and the gate uses the covariance of
+   dp_N - L dv. The drift fit absorbs dv (without its prior K (Delta g) = 0 exactly).
 5. Chi-square gate, done here: nu = fix - INS (N/E m), S = P + R, accepted only if
    nu^T S^-1 nu <= chi2_2(chi2_gate_prob) = -2 ln(1 - p). nu and S are returned so the
    filter may gate again with its own covariance.
@@ -86,6 +95,7 @@ _GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete i
 _METRIC_RESOLUTION_M = 1e-3  # metric differences below 1 mm are rounding: two exact matches tie
 _REJECTED_VAR_M2 = 1e12  # R of a rejected fix: even an unmasked update would be negligible
 _MIN_CURVATURE = 1e-6  # least eigenvalue of sum g g^T against sum |g|^2: a plane's is rounding
+_MAX_SHEAR_CELLS = 3.0  # fit_drift: the drift moves the oldest point by at most this (cells per axis)
 _UNROLL = 8  # scan unroll of the window correlation (measured best of 1, 4, 8, 16 on CPU)
 
 
@@ -147,6 +157,14 @@ class TercomConfig:
             "the overlap inflation, at 5 m 0.4-0.6)",
         },
     )
+    fit_drift: bool = field(
+        default=True,
+        metadata={
+            "doc": "refine the shift jointly with a drift of the profile (the INS velocity "
+            "error over it: positions p_k + s - Delta_k d) and take R from the marginal of s; "
+            "off: the shift alone, the drift carried as the fix's velocity sensitivity H_vel"
+        },
+    )
     surface_covariance: bool = field(
         default=False,
         metadata={
@@ -205,6 +223,7 @@ class TercomConfig:
             min_roughness_m=float(self.min_roughness_m),
             subcell=bool(self.subcell),
             fix_sigma_floor_m=float(self.fix_sigma_floor_m),
+            fit_drift=bool(self.fit_drift),
             surface_covariance=bool(self.surface_covariance),
             overlap_inflation=bool(self.overlap_inflation),
             reacquire_after=int(self.reacquire_after),
@@ -232,6 +251,7 @@ class TercomParams(NamedTuple):
     min_roughness_m: float
     subcell: bool
     fix_sigma_floor_m: float
+    fit_drift: bool
     surface_covariance: bool
     overlap_inflation: bool
     reacquire_after: int
@@ -288,6 +308,7 @@ class TercomFix(NamedTuple):
     innovation: jax.Array
     S: jax.Array
     H_vel: jax.Array
+    H_acc: jax.Array
     R_single: jax.Array
     offset: jax.Array
     chi2: jax.Array
@@ -401,12 +422,42 @@ def _covariance(sigma_ne_m):
     return jnp.diag(s * s) if s.ndim == 1 else s
 
 
-def _map_along(terrain_map, lat, lon, s):
-    """Map heights [N], gradients [N,2] (m/m, N/E) and on-map flags of the profile shifted by s (cells)."""
-    plat, plon = lat + s[0] * terrain_map.dlat, lon + s[1] * terrain_map.dlon
+def _map_along(terrain_map, lat, lon, shift):
+    """Map heights [N], gradients [N,2] (m/m, N/E) and on-map flags of the profile shifted by
+    `shift` (cells, [2] for all points or [N, 2] per point)."""
+    plat, plon = lat + shift[..., 0] * terrain_map.dlat, lon + shift[..., 1] * terrain_map.dlon
     h, ok = terrain.height(terrain_map, plat, plon)
     g, _ = terrain.gradient(terrain_map, plat, plon)
     return h, g, ok
+
+
+class _Normal(NamedTuple):
+    """The least-squares geometry of a profile at a shift (and drift): the shift's gain K [2, N]
+    on the residuals (the shift estimate is K r, its covariance sigma_r^2 K K^T =
+    sigma_r^2 A_s^-1), A_s^-1 [2, 2], A_s (the shift's information with any drift marginalised)
+    and the drift's gain K_d [2, N] (zero without the drift)."""
+
+    K: jax.Array
+    A_s_inv: jax.Array
+    A_s: jax.Array
+    K_d: jax.Array
+
+
+def _normal(G, D=None, D_info=0.0) -> _Normal:
+    """Gauss-Newton geometry of the columns G [N, 2] (the shift), and D [N, 2] (the drift)
+    when given, with prior information D_info [2, 2] on the drift, eliminated by its Schur
+    complement: with A = G^T G, B = G^T D, C = D^T D + D_info, A_s = A - B C^-1 B^T,
+    K = A_s^-1 (G^T - B C^-1 D^T), K_d = C^-1 (D^T - B^T K)."""
+    A = G.T @ G
+    if D is None:
+        A_inv, _ = inv2(A)
+        return _Normal(A_inv @ G.T, A_inv, A, jnp.zeros_like(G.T))
+    B = G.T @ D
+    C_inv, _ = inv2(D.T @ D + D_info)
+    A_s = A - B @ C_inv @ B.T
+    A_s_inv, _ = inv2(A_s)
+    K = A_s_inv @ (G.T - B @ C_inv @ D.T)
+    return _Normal(K, A_s_inv, A_s, C_inv @ (D.T - B.T @ K))
 
 
 def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
@@ -433,17 +484,18 @@ def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
     return jnp.stack([jnp.stack([c[0], c[1]]), jnp.stack([c[1], c[2]])])
 
 
-def _map_error_covariance(terrain_map, lat, lon, g, A_inv, cell, model):
+def _map_error_covariance(terrain_map, lat, lon, K, cell, model):
     """The fix's covariance [2, 2] (m^2) from the map's correlated height error along the
-    profile: the Gauss-Newton shift is A^-1 sum_k g_k e_k, so a map error e with
-    cov(e_k, e_l) = sigma_c^2 exp(-|p_k - p_l| / L) moves it by A^-1 G^T C G A^-1 (G the
-    gradients, centred when the metric is demeaned, as in A). The residuals see the white
-    part already (sigma_r^2); this part is correlated along the profile, so the residuals
-    understate it, and over a profile shorter than L it is mostly a tilt of the map."""
+    profile: the Gauss-Newton shift is K e for a height error e along the profile (K =
+    A^-1 G^T for the shift alone, G the gradients, centred when the metric is demeaned), so a
+    map error with cov(e_k, e_l) = sigma_c^2 exp(-|p_k - p_l| / L) moves it by K C K^T. The
+    residuals see the white part already (sigma_r^2); this part is correlated along the
+    profile, so the residuals understate it, and over a profile shorter than L it is mostly a
+    tilt of the map."""
     q = jnp.stack([(lat - lat[-1]) / terrain_map.dlat * cell[0], (lon - lon[-1]) / terrain_map.dlon * cell[1]], -1)
     d2 = jnp.sum((q[:, None, :] - q[None, :, :]) ** 2, axis=-1)
     C = model.correlated_sigma_m**2 * jnp.exp(-jnp.sqrt(d2 + 1e-12) / model.correlation_m)
-    return A_inv @ (g.T @ C @ g) @ A_inv
+    return K @ C @ K.T
 
 
 def tercom_fix(
@@ -499,58 +551,74 @@ def tercom_fix(
     roughness = jnp.std(h_meas, ddof=1)  # sigma_T and sigma_Z as in tanjax.terrain (NumPy there)
     sigma_z = jnp.std(jnp.diff(h_meas), ddof=1)
 
-    # 3. sub-cell refinement (Gauss-Newton on the least-squares criterion); the last pass
-    #    only evaluates, so r, g below belong to the final shift
+    # 3. sub-cell refinement (Gauss-Newton on the least-squares criterion over the shift s,
+    #    and with fit_drift the drift d: point k, Delta_k samples before the last, is shifted
+    #    by s - Delta_k d, d with the prior N(0, dt^2 P_vv) of the filter's velocity error when
+    #    P_pv is given); each pass regresses r + D d on (G, D), so it solves for d itself, not
+    #    its increment, and the prior pulls d, not the step, to zero; the last pass only
+    #    evaluates, so r, the geometry and the map samples below belong to the final estimate
     s0 = jnp.stack([shifts[a], shifts[b]])
     steps = _GAUSS_NEWTON_STEPS if p.subcell else 0
+    delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
+    centre = (lambda v: v - jnp.mean(v, axis=0)) if demean else (lambda v: v)
+    drift_cap = _MAX_SHEAR_CELLS / max(n - 1, 1)  # cells per sample
+    dof = n - 2 - 2 * int(p.fit_drift) - int(demean)
+    drift_prior_info = jnp.zeros((2, 2))
+    if P_pv is not None:  # (m per sample)^-2; none without a sample interval
+        drift_prior_info, _ = inv2(sample_dt**2 * P_pv[2:, 2:])
+        drift_prior_info = jnp.where(jnp.all(jnp.isfinite(drift_prior_info)), drift_prior_info, 0.0)
 
-    def residuals(s):
-        h, g, ok = _map_along(terrain_map, lat, lon, s)
-        r = h_meas - h
-        if demean:
-            return r - jnp.mean(r), g - jnp.mean(g, axis=0), (h, g, ok)
-        return r, g, (h, g, ok)
+    def linearise(x):
+        h, g, ok = _map_along(terrain_map, lat, lon, x[:2] - delta[:, None] * x[2:])
+        r = centre(h_meas - h)
+        if not p.fit_drift:
+            return r, _normal(centre(g)), (h, g, ok)
+        D = centre(-delta[:, None] * g)
+        sigma2 = jnp.maximum(jnp.sum(r * r) / dof, _METRIC_RESOLUTION_M**2)
+        return r + D @ (x[2:] * cell), _normal(centre(g), D, sigma2 * drift_prior_info), (h, g, ok)
 
     def gauss_newton(i, carry):
-        s = carry[0]
-        r, g, along = residuals(s)
-        A_inv, _ = inv2(g.T @ g)
-        step = (A_inv @ (g.T @ r)) / cell
-        s_next = jnp.clip(s + jnp.where(jnp.isfinite(step), step, 0.0), s0 - 1, s0 + 1)
-        return jnp.where(i < steps, s_next, s), r, g, along
+        x = carry[0]
+        r, geo, along = linearise(x)
+        shift = x[:2] + geo.K @ r / cell
+        drift = jnp.where(p.fit_drift, geo.K_d @ r / cell, 0.0)
+        x_next = jnp.concatenate([jnp.clip(shift, s0 - 1, s0 + 1), jnp.clip(drift, -drift_cap, drift_cap)])
+        return jnp.where((i < steps) & jnp.all(jnp.isfinite(x_next)), x_next, x), r, geo, along
 
+    x0 = jnp.concatenate([s0, jnp.zeros(2)])
     blank = jnp.zeros(n), jnp.zeros((n, 2))
-    s, r, g, (h_along, g_along, ok_along) = lax.fori_loop(
-        0, steps + 1, gauss_newton, (s0, *blank, (*blank, jnp.zeros(n, bool)))
+    geo0 = _Normal(jnp.zeros((2, n)), jnp.zeros((2, 2)), jnp.zeros((2, 2)), jnp.zeros((2, n)))
+    x, _, geo, (h_along, g_along, ok_along) = lax.fori_loop(
+        0, steps + 1, gauss_newton, (x0, blank[0], geo0, (*blank, jnp.zeros(n, bool)))
     )
+    s = x[:2]
+    r = centre(h_meas - h_along)
 
-    # 4. fix noise from the curvature at the final shift
-    A = g.T @ g
-    A_inv, det = inv2(A)
-    half_tr = 0.5 * (A[0, 0] + A[1, 1])
+    # 4. fix noise from the curvature at the final estimate (the drift marginalised)
+    A_s = geo.A_s
+    det = A_s[0, 0] * A_s[1, 1] - A_s[0, 1] * A_s[1, 0]
+    half_tr = 0.5 * (A_s[0, 0] + A_s[1, 1])
     lam_min = half_tr - jnp.sqrt(jnp.maximum(half_tr**2 - det, 0.0))
-    sigma_r2 = jnp.sum(r * r) / (n - 2 - int(demean))
+    sigma_r2 = jnp.sum(r * r) / dof
     floor2 = p.fix_sigma_floor_m**2
-    R = sigma_r2 * A_inv + floor2 * jnp.eye(2)
+    R = sigma_r2 * (geo.K @ geo.K.T) + floor2 * jnp.eye(2)
     if not p.subcell:
         R = R + jnp.diag(cell * cell) / 12.0
     if p.surface_covariance:
         R = R + _surface_covariance(Jm, best, a, b, shifts, cell, n, p.metric)
     if p.map_error.correlated_sigma_m > 0:
-        R = R + _map_error_covariance(terrain_map, lat, lon, g, A_inv, cell, p.map_error)
+        R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
     R_single = R  # one fix's own noise (its NIS); the filter's R counts reused samples once
     if p.overlap_inflation:
         R = R * max(1.0, n / p.fix_interval_samples)
     conditioned = (lam_min > _MIN_CURVATURE * jnp.sum(g_along * g_along)) & jnp.all(jnp.isfinite(R))
 
-    # 4b. misregistration: the profile was laid at INS positions whose error changed along
-    #     it; with a velocity error dv the point k (Delta_k = N - 1 - k samples before the
-    #     last) is off by dp_N - Delta_k dt dv, and the best shift is -(dp_N - L dv),
-    #     L = dt A^-1 sum_k Delta_k g_k g_k^T (g uncentred on the right), the information-
-    #     weighted age of the profile: the fix measures the position L dv behind the last point
-    delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
-    L = sample_dt * (A_inv @ (g.T @ (delta[:, None] * g_along)))
+    # 4b. the misregistration left in the shift (module doc): the moments L, L2 of the
+    #     profile's age under the shift's gain; the drift fit leaves L ~ 0 (its prior aside)
+    L = sample_dt * (geo.K @ (delta[:, None] * g_along))
     L = jnp.where(jnp.isfinite(L), L, 0.0)
+    L2 = 0.5 * sample_dt**2 * (geo.K @ (delta[:, None] ** 2 * g_along))
+    L2 = jnp.where(jnp.isfinite(L2), L2, 0.0)
     if P_pv is not None:
         M = jnp.concatenate([jnp.eye(2), -L], axis=1)
         P = M @ P_pv @ M.T
@@ -586,6 +654,8 @@ def tercom_fix(
     # map height at a fix that is L dv off is g^T L dv off, so +g^T L for D (D = -h)
     L = jnp.where(accepted, L, 0.0)
     H_vel = jnp.concatenate([-L, (g_f @ L)[None]])
+    L2 = jnp.where(accepted, L2, 0.0)
+    H_acc = jnp.concatenate([L2, -(g_f @ L2)[None]])
     return TercomFix(
         lat=lat_f,
         lon=lon_f,
@@ -597,6 +667,7 @@ def tercom_fix(
         innovation=jnp.where(accepted, nu, 0.0),
         S=P + R,
         H_vel=H_vel,
+        H_acc=H_acc,
         R_single=jnp.where(accepted, R_single, _REJECTED_VAR_M2 * jnp.eye(2)),
         offset=nu,
         chi2=chi2,
