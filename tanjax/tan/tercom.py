@@ -146,15 +146,16 @@ class TercomConfig:
     )
     subcell: bool = field(default=True, metadata={"doc": "Gauss-Newton sub-cell refinement"})
     fix_sigma_floor_m: float = field(
-        default=2.0,
+        default=1.5,
         metadata={
             "min": 0.0,
             "max": 1e4,
             "doc": "1-sigma added in quadrature to the fix noise, N and E: the fix error the "
-            "curvature form does not explain (measured with experiments/consistency.py: the "
-            "accepted fixes' NIS is 4.7 at 2 m and 1.0 at 5 m on the quickstart's real map, 1.2 "
-            "and 0.4 on Terrain 2; at 2 m the filter's (e/sigma)^2 N/E is 0.9-1.1 there with "
-            "the overlap inflation, at 5 m 0.4-0.6)",
+            "curvature form does not explain (measured with experiments/consistency.py, 100 "
+            "tracks, the drift fitted: at 1 / 1.5 / 2 m the accepted fixes' mean NIS is 4.4 / "
+            "2.9 / 2.0 with the odometer, and the filter's (e/sigma)^2 N/E is 0.91/1.09, "
+            "0.79/0.99, 0.71/0.90 there and 0.87/0.67, 0.81/0.57, 0.77/0.50 on Terrain 2 with "
+            "the high-grade IMU)",
         },
     )
     fit_drift: bool = field(
@@ -195,7 +196,18 @@ class TercomConfig:
         default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"}
     )
     height_fix: bool = field(default=True, metadata={"doc": "also fix height from the map at the fix"})
-    map_height_sigma_m: float = field(default=3.0, metadata={"min": 0.0, "max": 1e3, "doc": "map height error 1-sigma"})
+    map_height_sigma_m: float = field(
+        default=1.0,
+        metadata={
+            "min": 0.0,
+            "max": 1e3,
+            "doc": "1-sigma of the height fix beyond the fix's own N/E error (g^T R g) and the map "
+            "error model's variance: the bicubic ground minus the bilinear map TERCOM reads, "
+            "0.05-0.42 m rms along the routes measured (README); at 3 m the down sigma was "
+            "twice the error (mean (e/sigma)^2 D 0.3-0.4 on the quickstart and with the "
+            "odometer, 0.6-0.7 at 1 m)",
+        },
+    )
 
     def __post_init__(self):
         if self.exclusion_cells >= self.window_cells:
