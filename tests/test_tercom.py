@@ -482,9 +482,10 @@ def test_fix_carries_its_misregistration(fit_drift):
 
 
 def test_integrity_monitor_reopens_after_gate_only_failures():
-    """`monitor` counts fixes that pass every check but the gate; the third in a row
-    (reacquire_after = 3) re-opens the search and restarts the count; an accepted fix, or
-    one failing another check, does not count (accepted ends the run)."""
+    """`monitor` counts fixes that pass every check but the gate, and fixes whose best match
+    is on the search window's edge; the third in a row (reacquire_after = 3) re-opens the
+    search and restarts the count; an accepted fix, or one failing another check, does not
+    count (accepted ends the run)."""
     from typing import NamedTuple
 
     from tanjax.tan import TercomChecks, monitor
@@ -493,20 +494,29 @@ def test_integrity_monitor_reopens_after_gate_only_failures():
         checks: TercomChecks
         accepted: jax.Array
 
-    def fix(in_gate, unique=True):
-        c = TercomChecks(*(jnp.asarray(x) for x in (True, True, True, unique, True, True, in_gate)))
-        return Fix(c, jnp.asarray(in_gate and unique))
+    def fix(in_gate, unique=True, interior=True, rough=True):
+        c = TercomChecks(*(jnp.asarray(x) for x in (True, True, interior, unique, rough, True, in_gate)))
+        return Fix(c, jnp.asarray(in_gate and unique and interior and rough))
 
     params = PARAMS._replace(reacquire_after=3)
     prof = profile_init(params)
-    seq = [fix(False), fix(False), fix(False, unique=False), fix(False), fix(False), fix(True), fix(False)]
+    seq = [
+        fix(False),
+        fix(False),
+        fix(False, unique=False),
+        fix(True, interior=False),  # best on the edge: counts whatever the gate said
+        fix(False),
+        fix(True),
+        fix(False, interior=False, rough=False),  # a flat profile says nothing
+        fix(False),
+    ]
     reopened, misses = [], []
     for f in seq:
         prof, reopen = monitor(prof, f, params, jnp.asarray(True))
         reopened.append(bool(reopen))
         misses.append(int(prof.misses))
-    assert reopened == [False, False, False, True, False, False, False]
-    assert misses == [1, 2, 2, 0, 1, 0, 1]
+    assert reopened == [False, False, False, True, False, False, False, False]
+    assert misses == [1, 2, 2, 0, 1, 0, 0, 1]
     never = PARAMS._replace(reacquire_after=0)
     prof = profile_init(never)
     for f in seq:

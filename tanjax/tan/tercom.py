@@ -188,8 +188,9 @@ class TercomConfig:
             "min": 0,
             "max": 1000,
             "doc": "integrity monitor: after this many successive fixes that pass every check "
-            "but the gate, the search re-opens (the filter's N/E covariance widened by the "
-            "innovation nu nu^T, which widens the window); 0: never",
+            "but the gate or find their best match on the search window's edge, the search "
+            "re-opens (the filter's N/E covariance widened by the best match's offset nu nu^T, "
+            "which widens the window); 0: never",
         },
     )
     chi2_gate_prob: float = field(
@@ -697,15 +698,20 @@ def tercom_fix(
 def monitor(profile: Profile, fix: TercomFix, params: TercomParams, attempted):
     """Integrity monitor after a fix attempt: (profile, reopen).
 
-    A fix that passes every check but the chi-square gate (unique, rough, conditioned,
-    bracketed) disagrees with a filter that may have locked onto a false fix; after
-    `reacquire_after` such fixes in a row `reopen` says to widen the filter's N/E
-    covariance (by nu nu^T, nu = `fix.offset`), so the window and the gate admit the
-    match again. An accepted fix ends the run.
+    Two refusals of a full, rough profile on the map disagree with a filter that may have
+    lost its lock: a fix that passes every check but the chi-square gate (unique,
+    conditioned, bracketed), and a best match on the edge of the searched region (the
+    match lies beyond the window the filter's covariance allows: on Terrain 1 with the
+    low-grade IMU 304 of 463 refusals, on the diverged tracks). After `reacquire_after`
+    such refusals in a row `reopen` says to widen the filter's N/E covariance (by nu nu^T,
+    nu = `fix.offset`, the best match's offset), so the window and the gate reach the
+    match. An accepted fix ends the run.
     """
     c = fix.checks
-    gate_only = attempted & c.full & c.on_map & c.interior & c.unique & c.rough & c.conditioned & ~c.in_gate
-    misses = jnp.where(attempted & fix.accepted, 0, profile.misses + gate_only.astype(jnp.int32))
+    informative = attempted & c.full & c.on_map & c.rough
+    gate_only = c.interior & c.unique & c.conditioned & ~c.in_gate
+    disagrees = informative & (gate_only | ~c.interior)
+    misses = jnp.where(attempted & fix.accepted, 0, profile.misses + disagrees.astype(jnp.int32))
     reopen = (misses >= params.reacquire_after) & (params.reacquire_after > 0)
     return profile._replace(misses=jnp.where(reopen, 0, misses)), reopen
 
