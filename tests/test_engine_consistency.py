@@ -4,13 +4,13 @@
 tracks, diverged included: the mean of (error / filter sigma)^2 of N and E must lie in
 [0.5, 2]. The configs: the quickstart and the Table 2 odometer row (real terrain, low-grade
 IMU) and the Terrain 2 high-grade row (synthetic terrain, no odometer). Not yet here, as
-they fail the bound (measured with experiments/consistency.py): the rows without odometer
-on real terrain and with the low-grade IMU on Terrain 1 and 2, and Terrain 1 with the
-high-grade IMU, where false fixes on the periodic ridges are accepted with an R far too
-small (fix NIS 7-250). The fix-level NIS (`tan.fix_nis`, 2 for an honest single fix) is
-not asserted: it measures 4.7 on the quickstart and 1.2 on Terrain 2, so the fix's own
-R is too small on real terrain and the filter is honest there only through the overlap
-inflation (x 2) of its R; that is an open item.
+they fail the bound (measured with experiments/consistency.py, 100 tracks, commit 13fc7a8):
+the rows without odometer on real terrain (mean (e/sigma)^2 N/E 18 / 12.5), with the low-grade
+IMU on Terrain 1 and 2 (20 / 1.9, 4.4 / 1.1) and Terrain 1 with the high-grade IMU (2.5 /
+1.1), where a minority of false fixes is accepted with an R far too small (fix NIS 5-100;
+the medians of (e/sigma)^2 are 0.4-1.3). The fix-level NIS (`tan.fix_nis`, 2 for an honest
+single fix) is not asserted: it measures 2.9 on the quickstart and 1.8 on Terrain 2 high,
+with a tail (median 1.1).
 
 The bound. For an honest filter (e / sigma)^2 is chi2(1) at every epoch, mean 1; its samples
 within a track are correlated, but the tracks are independent, so the Monte Carlo error of
