@@ -137,3 +137,17 @@ def test_initial_state_has_the_carried_state_types(small_config, small_truth, me
         jax.tree_util.tree_flatten_with_path(state)[0], jax.tree.leaves(state), jax.tree.leaves(carried)
     ):
         assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), jax.tree_util.keystr(path[0])
+
+
+def test_tercom_north_east_fix_without_the_map_height(small_config, small_truth):
+    """`tercom.height_fix = false`: the fix is N/E alone (its 2 x 2 R, its velocity and
+    acceleration sensitivities' N/E rows) and still bounds the error, as in the test above;
+    the down channel gets nothing from the map."""
+    cfg = small_config.replace(tercom=dataclasses.replace(small_config.tercom, height_fix=False))
+    off = cfg.replace(
+        aiding=dataclasses.replace(cfg.aiding, tercom=((1000.0, 1001.0),)),
+        output=dataclasses.replace(cfg.output, stats_window_s=(0.0, 96.0)),
+    )
+    ne, without = _run(cfg, small_truth), _run(off, small_truth)
+    assert ne.output.fix_accepted.sum() >= 6
+    assert ne.stats.final_horizontal_m.mean() < without.stats.final_horizontal_m.mean()

@@ -95,12 +95,14 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     ne = _POS_VEL_NE
     fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
     nav_prior = est.nav
+    H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)  # the acceleration misregistration
     if method.height_fix:  # N/E/D fix: the vertical channel from the map
-        H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)
-        fix3 = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel, H_err)
-        est, info = filt.update_position_fix(est, fix3, params.filter, enabled & fix.accepted & fix.height_accepted)
+        fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel, H_err)
+        offered = fix.accepted & fix.height_accepted
     else:
-        est, info = filt.update_position_fix(est, fix, params.filter, enabled & fix.accepted)
+        fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R, None, fix.H_vel[:2], H_err[:2])
+        offered = fix.accepted
+    est, info = filt.update_position_fix(est, fix_used, params.filter, enabled & offered)
     profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
     profile, reopen = tan.monitor(profile, fix, method, enabled)
     est = filt.widen_position(est, jnp.outer(fix.offset, fix.offset), reopen)

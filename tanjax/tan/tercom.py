@@ -594,7 +594,7 @@ def tercom_fix(
         x = carry[0]
         r, geo, along = linearise(x)
         shift = x[:2] + geo.K @ r / cell
-        drift = jnp.where(p.fit_drift, geo.K_d @ r / cell, 0.0)
+        drift = geo.K_d @ r / cell  # zero without fit_drift (K_d = 0)
         x_next = jnp.concatenate([jnp.clip(shift, s0 - 1, s0 + 1), jnp.clip(drift, -drift_cap, drift_cap)])
         return jnp.where((i < steps) & jnp.all(jnp.isfinite(x_next)), x_next, x), r, geo, along
 
@@ -719,7 +719,8 @@ def monitor(profile: Profile, fix: TercomFix, params: TercomParams, attempted):
 def fix_nis(fix: TercomFix, fix_error_ne, vel_error_ne):
     """Normalised error e^T R^-1 e of a fix against its own model: e = fix minus truth less
     the modelled misregistration H_vel dv, R = the fix's own noise `R_single` (2 dof: mean
-    2 for honest noise)."""
+    2 for honest noise). The acceleration term H_acc a is not taken out (the true tilt and
+    accelerometer-bias errors are not passed), so where it matters the NIS reads high."""
     e = fix_error_ne + fix.H_vel[:2] @ vel_error_ne
     R_inv, _ = inv2(fix.R_single)
     return e @ R_inv @ e
