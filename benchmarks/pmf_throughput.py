@@ -4,7 +4,9 @@ warm-up excluded, float64, one device).
     python benchmarks/pmf_throughput.py [--tracks 1000] [--n 32,64,128] [--repeats 3]
 
 Each track holds an n x n grid on a 400 x 400 rough map (30 m cells) with a correlated
-prior; one call runs one step of every track (jax.vmap): the prediction by each blur
+prior; one call runs `--steps` steps of every track (jax.vmap) in a loop, as the engine
+runs them inside its scan (a lone call per step would time the allocation of its outputs,
+not the arithmetic): the prediction by each blur
 ("direct": three 1-D passes of the truncated discrete Gaussian; "fft": a 2n x 2n real FFT
 with its exact transfer function), the measurement update, the regrid, and the whole
 sample (predict + update + regrid, as the engine runs it). Prints ns per grid point and
@@ -16,6 +18,7 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from tercom_throughput import timed  # benchmarks/ is the script's directory
 
 from tanjax import terrain
@@ -34,6 +37,7 @@ def main():
     ap.add_argument("--tracks", type=int, default=1000)
     ap.add_argument("--n", default="32,64,128", help="grid sizes, comma-separated")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=10, help="steps per timed call")
     a = ap.parse_args()
     m = rough_map()
     rng = np.random.default_rng(1)
@@ -42,7 +46,6 @@ def main():
     h = jnp.asarray(500.0 + rng.normal(0.0, 40.0, a.tracks))
     P = jnp.array([[150.0**2, 3000.0], [3000.0, 100.0**2]])
     Q = jnp.array([[4.0, 1.0], [1.0, 2.0]])
-    dl = jnp.full(a.tracks, 1e-6)
     print(f"{a.tracks} tracks, {jax.default_backend()} (1 device), ns per grid point and track")
     print(f"{'n':>5} {'predict direct':>15} {'predict fft':>12} {'update':>8} {'regrid':>8} {'sample':>8}")
     for n in (int(x) for x in a.n.split(",")):
@@ -50,21 +53,24 @@ def main():
         fft = params._replace(blur="fft")
         init = jax.jit(jax.vmap(lambda la, lo, p: pmf_init(la, lo, P, p), (0, 0, None)), static_argnums=2)
         states = init(lat, lon, params)
-        pred = jax.jit(jax.vmap(lambda s, d, p: pmf_predict(s, d, d, Q, 1.0, p), (0, 0, None)), static_argnums=2)
-        upd = jax.jit(jax.vmap(lambda s, z, p: pmf_update(s, m, z, p), (0, 0, None)), static_argnums=2)
-        reg = jax.jit(jax.vmap(pmf_regrid, (0, None)), static_argnums=1)
 
-        def sample(s, d, z, p):
-            return pmf_regrid(pmf_update(pmf_predict(s, d, d, Q, 1.0, p), m, z, p), p)
+        def looped(step):
+            """`--steps` steps of step(state, z, params) for every track, one jitted call."""
+            batched = jax.vmap(step, (0, 0, None))
+            run = lambda s, z, p: lax.fori_loop(0, a.steps, lambda i, s: batched(s, z, p), s)
+            return jax.jit(run, static_argnums=2)
 
-        full = jax.jit(jax.vmap(sample, (0, 0, 0, None)), static_argnums=3)
-        per = 1e9 / (a.tracks * n * n)
+        pred = looped(lambda s, z, p: pmf_predict(s, 1e-6, 1e-6, Q, 1.0, p))
+        upd = looped(lambda s, z, p: pmf_update(s, m, z, p))
+        reg = looped(lambda s, z, p: pmf_regrid(s, p))
+        full = looped(lambda s, z, p: pmf_regrid(pmf_update(pmf_predict(s, 1e-6, 1e-6, Q, 1.0, p), m, z, p), p))
+        per = 1e9 / (a.tracks * n * n * a.steps)
         row = [
-            timed(pred, states, dl, params, repeats=a.repeats),
-            timed(pred, states, dl, fft, repeats=a.repeats),
+            timed(pred, states, h, params, repeats=a.repeats),
+            timed(pred, states, h, fft, repeats=a.repeats),
             timed(upd, states, h, params, repeats=a.repeats),
-            timed(reg, states, params, repeats=a.repeats),
-            timed(full, states, dl, h, params, repeats=a.repeats),
+            timed(reg, states, h, params, repeats=a.repeats),
+            timed(full, states, h, params, repeats=a.repeats),
         ]
         print(
             f"{n:>5} {row[0] * per:15.2f} {row[1] * per:12.2f} "

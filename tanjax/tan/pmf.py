@@ -303,21 +303,31 @@ def _discrete_gaussian(t, r):
 
 def _conv_direct(x, t_n, t_e, t_d, s, r):
     """Three 1-D passes (north, east, diagonal (1, s)) of the truncated discrete Gaussian over
-    x [..., n, n], zero outside the grid."""
+    the channels x [c, n, n], zero outside the grid. Each pass runs as a loop over the
+    channels (`lax.map`): fused into one another, XLA's CPU compiler recomputes a pass for
+    every tap of the next. The diagonal (1, -1) is the diagonal (1, 1) of the grid mirrored
+    east-west (static slices; a traced shift would be a gather)."""
     n = x.shape[-1]
     taps = [_discrete_gaussian(t, r) for t in (t_n, t_e, t_d)]
     taps = [w / jnp.sum(w) for w in taps]  # the truncation at r keeps the mass
-    lead = [(0, 0)] * (x.ndim - 2)
-    xp = jnp.pad(x, lead + [(r, r), (0, 0)])
-    x = sum(taps[0][k] * lax.slice_in_dim(xp, 2 * r - k, 2 * r - k + n, axis=-2) for k in range(2 * r + 1))
-    xp = jnp.pad(x, lead + [(0, 0), (r, r)])
-    x = sum(taps[1][k] * lax.slice_in_dim(xp, 2 * r - k, 2 * r - k + n, axis=-1) for k in range(2 * r + 1))
-    xp = jnp.pad(x, lead + [(r, r), (r, r)])
-    zero = (0,) * (x.ndim - 2)
-    return sum(
-        taps[2][k] * lax.dynamic_slice(xp, zero + (2 * r - k, r - s * (k - r)), x.shape[:-2] + (n, n))
-        for k in range(2 * r + 1)
-    )
+    mirror = lambda c: jnp.where(s > 0, c, c[:, ::-1])
+
+    def north(c):
+        cp = jnp.pad(c, [(r, r), (0, 0)])
+        return sum(taps[0][k] * cp[2 * r - k : 2 * r - k + n] for k in range(2 * r + 1))
+
+    def east(c):
+        cp = jnp.pad(c, [(0, 0), (r, r)])
+        return sum(taps[1][k] * cp[:, 2 * r - k : 2 * r - k + n] for k in range(2 * r + 1))
+
+    def diagonal(c):
+        cp = jnp.pad(mirror(c), [(r, r), (r, r)])
+        shifted = lambda k: cp[2 * r - k : 2 * r - k + n, 2 * r - k : 2 * r - k + n]
+        return mirror(sum(taps[2][k] * shifted(k) for k in range(2 * r + 1)))
+
+    for one_pass in (north, east, diagonal):
+        x = lax.map(one_pass, x)
+    return x
 
 
 def _conv_fft(x, t_n, t_e, t_d, s):
@@ -475,30 +485,20 @@ def _hat(u, n):
     return k0, jnp.where(ok0, 1.0 - f, 0.0), jnp.where(ok1, f, 0.0)
 
 
-def _along(w, axis, ndim):
-    shape = [1] * ndim
-    shape[axis] = w.shape[0]
-    return w.reshape(shape)
-
-
-def _resample_axis(x, axis, shift, s_old, s_new):
-    """Masses x [..., n, ...] on points (k - n//2) s_old -> points shift + (i - n//2) s_new
-    along `axis`: linear interpolation of the density when refining, linear splatting of
-    the masses when coarsening (which keeps every narrow mode's mass and mean)."""
-    n = x.shape[axis]
+def _resample_matrix(n, shift, s_old, s_new):
+    """The resampling of masses on points (k - n//2) s_old to points shift + (i - n//2) s_new
+    along one axis, as a matrix W [n, n] (new from old): linear interpolation of the density
+    when refining, linear splatting of the masses when coarsening (which keeps every narrow
+    mode's mass and mean). A dense matrix product: the gathers and scatters of the same
+    weights cost twice as much on XLA's CPU backend."""
     c = n // 2
     k = jnp.arange(n) - c
-    clip = lambda i: jnp.clip(i, 0, n - 1)
+    at = lambda i: jnp.arange(n)[None, :] == jnp.clip(i, 0, n - 1)[:, None]  # one-hot rows
     k0, w0, w1 = _hat((shift + k * s_new) / s_old + c, n)  # new points in old indices
-    interp = (
-        jnp.take(x, clip(k0), axis=axis) * _along(w0, axis, x.ndim)
-        + jnp.take(x, clip(k0 + 1), axis=axis) * _along(w1, axis, x.ndim)
-    ) * (s_new / s_old)
+    interp = (w0[:, None] * at(k0) + w1[:, None] * at(k0 + 1)) * (s_new / s_old)
     k0, w0, w1 = _hat((k * s_old - shift) / s_new + c, n)  # old points in new indices
-    xt = jnp.moveaxis(x, axis, 0)
-    splat = jnp.zeros_like(xt).at[clip(k0)].add(xt * w0.reshape((n,) + (1,) * (x.ndim - 1)))
-    splat = splat.at[clip(k0 + 1)].add(xt * w1.reshape((n,) + (1,) * (x.ndim - 1)))
-    return jnp.where(s_new > s_old, jnp.moveaxis(splat, 0, axis), interp)
+    splat = (w0[:, None] * at(k0) + w1[:, None] * at(k0 + 1)).T
+    return jnp.where(s_new > s_old, splat, interp)
 
 
 def pmf_regrid(state: PmfState, params: PmfParams) -> PmfState:
@@ -511,8 +511,9 @@ def pmf_regrid(state: PmfState, params: PmfParams) -> PmfState:
     shift = jnp.where(keep, jnp.round(mom.mean / state.spacing) * state.spacing, mom.mean)
     p, mu, var = state.p, state.bias_mean, state.bias_var
     x = jnp.stack([p, p * mu, p * (var + mu * mu)])
-    x = _resample_axis(x, 1, shift[0], state.spacing[0], spacing[0])
-    x = _resample_axis(x, 2, shift[1], state.spacing[1], spacing[1])
+    n = params.n
+    x = jnp.einsum("ik,ckj->cij", _resample_matrix(n, shift[0], state.spacing[0], spacing[0]), x)
+    x = jnp.einsum("jk,cik->cij", _resample_matrix(n, shift[1], state.spacing[1], spacing[1]), x)
     p_new = jnp.maximum(x[0], 0.0)
     mass = jnp.sum(p_new)
     inside = jnp.minimum(mass, 1.0)
