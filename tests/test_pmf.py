@@ -93,11 +93,22 @@ def test_config_validation():
         build_section(PmfConfig, {"span_floor_m": 900.0, "span_cap_m": 800.0}, "f: pmf")
 
 
-def test_against_numpy_bayes_grid():
+def np_cell_variance(h):
+    """Per point, (dh_N^2 + dh_E^2) / 12 with dh half the central difference of the grid
+    heights h [n, n] (NaN off the map); zero along an axis whose neighbour is missing."""
+    hp = np.pad(h, 1, constant_values=np.nan)
+    d_n = 0.5 * (hp[2:, 1:-1] - hp[:-2, 1:-1])
+    d_e = 0.5 * (hp[1:-1, 2:] - hp[1:-1, :-2])
+    return (np.nan_to_num(d_n) ** 2 + np.nan_to_num(d_e) ** 2) / 12.0
+
+
+@pytest.mark.parametrize("cell_variance", [False, True])
+def test_against_numpy_bayes_grid(cell_variance):
     """Sequential PMF updates with the bias marginalised per point equal the batch Bayes
-    posterior p0(x) N(d(x); 0, sigma^2 I + sigma_b^2 1 1^T) of the same grid, including the
-    grid points off the map's south edge (zero mass in both)."""
-    p = params(grid_points=32, span_floor_m=320.0, span_cap_m=320.0, reseed_fraction=0.0)
+    posterior p0(x) N(d(x); 0, diag(r(x)) + sigma_b^2 1 1^T) of the same grid, including the
+    grid points off the map's south edge (zero mass in both); r = sigma^2, plus each sample's
+    height spread over the point's cell with `cell_variance`."""
+    p = params(grid_points=32, span_floor_m=320.0, span_cap_m=320.0, reseed_fraction=0.0, cell_variance=cell_variance)
     lat, lon = at_cell(8.0, 40.0)  # 240 m from the south edge: 4 grid rows start off the map
     truth = np.array([40.0, -30.0])
     step_ne = np.array([12.0, 25.0])
@@ -106,7 +117,7 @@ def test_against_numpy_bayes_grid():
     p0 = np.asarray(state.p)
     k = np.arange(32) - 16
     o_n, o_e = k * float(state.spacing[0]), k * float(state.spacing[1])
-    d_all = []
+    d_all, r_all = [], []
     for _ in range(25):
         new_lat, new_lon = offset_geodetic(float(state.lat), float(state.lon), *step_ne)
         state = _predict(state, new_lat - float(state.lat), new_lon - float(state.lon), np.zeros((2, 2)), 1.0, params=p)
@@ -117,14 +128,17 @@ def test_against_numpy_bayes_grid():
         state = _update(state, ROUGH, h, params=p)
         g_lat, g_lon = offset_geodetic(c_lat, c_lon, o_n[:, None], o_e[None, :])
         rows, cols = (g_lat - LAT0) / float(ROUGH.dlat), (g_lon - LON0) / float(ROUGH.dlon)
-        d_all.append(h - np_bilinear(np.asarray(ROUGH.heights), np.broadcast_to(rows, (32, 32)), cols))
+        h_grid = np_bilinear(np.asarray(ROUGH.heights), np.broadcast_to(rows, (32, 32)), cols)
+        d_all.append(h - h_grid)
+        r_all.append(p.meas_var_m2 + (np_cell_variance(h_grid) if cell_variance else np.zeros((32, 32))))
     d = np.stack(d_all, -1)  # [32, 32, K]
+    r = np.stack(r_all, -1)
     K = d.shape[-1]
-    C = p.meas_var_m2 * np.eye(K) + p.bias_var_m2 * np.ones((K, K))
+    C = r[..., :, None] * np.eye(K) + p.bias_var_m2 * np.ones((K, K))  # [32, 32, K, K]
     Ci = np.linalg.inv(C)
     ok = np.all(np.isfinite(d), -1)
     dd = np.where(ok[..., None], d, 0.0)
-    loglik = -0.5 * np.einsum("ijk,kl,ijl->ij", dd, Ci, dd)
+    loglik = -0.5 * np.einsum("ijk,ijkl,ijl->ij", dd, Ci, dd) - 0.5 * np.linalg.slogdet(C)[1]
     logpost = np.where(ok & (p0 > 0), np.log(np.where(p0 > 0, p0, 1.0)) + loglik, -np.inf)
     post = np.exp(logpost - logpost.max())
     post /= post.sum()
@@ -134,7 +148,7 @@ def test_against_numpy_bayes_grid():
     np.testing.assert_allclose(np.asarray(state.p), post, rtol=0, atol=1e-11)
     np.testing.assert_array_equal(np.asarray(state.p)[~ok], 0.0)
     # the bias posterior of each point: (sum d / sigma^2) / (K / sigma^2 + 1 / sigma_b^2)
-    b_ref = (dd.sum(-1) / p.meas_var_m2) / (K / p.meas_var_m2 + 1.0 / p.bias_var_m2)
+    b_ref = (dd / r).sum(-1) / ((1.0 / r).sum(-1) + 1.0 / p.bias_var_m2)
     own = ok & (post > 1e-250)  # not the denormals, where p mu_b has lost its digits
     np.testing.assert_allclose(np.asarray(state.bias_mean)[own], b_ref[own], rtol=1e-10, atol=1e-9)
     # and the truth has the mass: 25 samples of 40 m relief pin it within a 20 m grid point

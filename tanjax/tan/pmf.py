@@ -32,7 +32,10 @@ and counted in `lost_mass`.
 
 Measurement (`pmf_update`): a terrain sample h (baro height, lag removed, minus the sensor
 height, as for TERCOM) against the map at every grid point; with d = h - h_map(x),
-S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2:
+S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2 (+ the height's spread over the
+point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change over one spacing, with
+`cell_variance`: a point stands for its whole cell, and a coarse grid over steep terrain
+misses the truth's height by up to |grad h| s / 2):
 
     p(x) <- p(x) N(d; mu_b, S),  mu_b <- mu_b + v_b / S (d - mu_b),  v_b <- v_b sigma^2 / S,
 
@@ -120,6 +123,13 @@ class PmfConfig:
     map_height_sigma_m: float = field(
         default=3.0, metadata={"min": 0.0, "max": 1000.0, "doc": "map height error 1-sigma"}
     )
+    cell_variance: bool = field(
+        default=False,
+        metadata={
+            "doc": "add each point's height spread over its cell, (dh_N^2 + dh_E^2) / 12 from the grid's own "
+            "central differences, to its sample variance (a point stands for its whole cell)"
+        },
+    )
     bias_sigma_m: float = field(
         default=30.0, metadata={"min": 0.0, "max": 1000.0, "doc": "prior 1-sigma of the baro bias (terrain minus map)"}
     )
@@ -163,6 +173,7 @@ class PmfConfig:
             kernel_radius=self.kernel_radius,
             interpolation=self.interpolation,
             meas_var_m2=float(noise**2 + self.map_height_sigma_m**2 + map_error.white_sigma_m**2),
+            cell_variance=bool(self.cell_variance),
             bias_var_m2=float(self.bias_sigma_m**2 + c2),
             bias_q_m2_per_s=float(q),
             unimodal_tv=float(self.unimodal_tv),
@@ -185,6 +196,7 @@ class PmfParams(NamedTuple):
     kernel_radius: int
     interpolation: str
     meas_var_m2: float
+    cell_variance: bool
     bias_var_m2: float
     bias_q_m2_per_s: float
     unimodal_tv: float
@@ -455,13 +467,31 @@ def grid_heights(state: PmfState, terrain_map: terrain.TerrainMap, params: PmfPa
     return sample(terrain_map, jnp.broadcast_to(lat, (params.n, params.n)), lon)
 
 
+def _cell_variance(h, on_map):
+    """The spread of the map height over each point's cell [n, n] (m^2): with dh the height
+    change over one spacing (half the central difference of the grid's own heights; zero
+    where a neighbour is off the map or beyond the grid), a height linear over the cell has
+    variance dh^2 / 12 per axis."""
+    z = jnp.pad(jnp.where(on_map, h, 0.0), 1)
+    ok = jnp.pad(on_map, 1)
+
+    def half_difference(lo, hi):
+        return jnp.where(ok[lo] & ok[hi], 0.5 * (z[hi] - z[lo]), 0.0)
+
+    mid = slice(1, -1)
+    d_n = half_difference((slice(None, -2), mid), (slice(2, None), mid))
+    d_e = half_difference((mid, slice(None, -2)), (mid, slice(2, None)))
+    return (d_n * d_n + d_e * d_e) / 12.0
+
+
 def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params: PmfParams, enabled=True) -> PmfState:
     """Bayes update with one terrain sample h_meas (m) at the grid's current position, the
     bias marginalised per point. Skipped (state unchanged) when not enabled or when no
     grid point with mass lies on the map."""
     h_map, on_map = grid_heights(state, terrain_map, params)
     d = h_meas - jnp.where(on_map, h_map, 0.0)
-    S = state.bias_var + params.meas_var_m2
+    r = params.meas_var_m2 + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
+    S = state.bias_var + r
     nu = d - state.bias_mean
     logw = jnp.where(on_map & (state.p > 0), jnp.log(state.p) - 0.5 * nu * nu / S - 0.5 * jnp.log(S), -jnp.inf)
     w = jnp.exp(logw - jnp.max(logw))
@@ -471,7 +501,7 @@ def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params:
     updated = state._replace(
         p=w / jnp.where(ok, total, 1.0),
         bias_mean=state.bias_mean + gain * nu,
-        bias_var=state.bias_var * params.meas_var_m2 / S,
+        bias_var=state.bias_var * r / S,
     )
     return jax.tree.map(lambda new, old: jnp.where(ok, new, old), updated, state)
 
