@@ -26,6 +26,13 @@ def cholesky2(M):
     return jnp.stack([jnp.stack([l00, zero], -1), jnp.stack([l10, l11], -1)], -2)
 
 
+def eig_min2(M):
+    """Least eigenvalue of symmetric 2x2 matrices [..., 2, 2]."""
+    h = 0.5 * (M[..., 0, 0] + M[..., 1, 1])
+    det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
+    return h - jnp.sqrt(jnp.maximum(h * h - det, 0.0))
+
+
 def positive_definite2(M):
     """Whether symmetric 2x2 matrices are positive definite (both eigenvalues > 0)."""
     return (M[..., 0, 0] > 0) & (M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0] > 0)

@@ -76,7 +76,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tanjax import earth, terrain
-from tanjax._linalg import inv2
+from tanjax._linalg import eig_min2, inv2
 
 BLURS = ("direct", "fft")
 INTERPOLATIONS = ("bilinear", "bicubic")
@@ -258,12 +258,6 @@ def _to_geodetic(lat, lon, d_n, d_e):
     """(lat, lon) + a north/east offset (m), first order with the radii at lat (on the ground)."""
     r_m, r_n = earth.radii(lat)
     return lat + d_n / r_m, lon + d_e / (r_n * jnp.cos(lat))
-
-
-def _eig_min2(M):
-    """Least eigenvalue of a symmetric 2x2 matrix."""
-    h = 0.5 * (M[0, 0] + M[1, 1])
-    return h - jnp.sqrt(jnp.maximum(h * h - (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]), 0.0))
 
 
 def _psd2(Q):
@@ -574,7 +568,7 @@ def pmf_fix(state: PmfState, ins_lat, ins_lon, params: PmfParams) -> PmfFix:
     info_post, info_prior = inv2(mom.cov + quant)[0], inv2(state.prior_cov + quant)[0]
     gain = info_post - info_prior
     gain = 0.5 * (gain + gain.T)
-    lam = _eig_min2(gain)
+    lam = eig_min2(gain)
     gain_pd = (lam > params.min_gain_info) & jnp.all(jnp.isfinite(gain))
     unimodal = mom.tv <= params.unimodal_tv
     accepted = unimodal & gain_pd

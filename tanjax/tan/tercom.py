@@ -88,7 +88,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tanjax import earth, terrain
-from tanjax._linalg import inv2
+from tanjax._linalg import eig_min2, inv2
 
 METRICS = ("mad", "msd", "mad_demeaned", "msd_demeaned")
 _GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete in 2-3 steps
@@ -608,10 +608,7 @@ def tercom_fix(
     r = centre(h_meas - h_along)
 
     # 4. fix noise from the curvature at the final estimate (the drift marginalised)
-    A_s = geo.A_s
-    det = A_s[0, 0] * A_s[1, 1] - A_s[0, 1] * A_s[1, 0]
-    half_tr = 0.5 * (A_s[0, 0] + A_s[1, 1])
-    lam_min = half_tr - jnp.sqrt(jnp.maximum(half_tr**2 - det, 0.0))
+    lam_min = eig_min2(geo.A_s)
     sigma_r2 = jnp.sum(r * r) / dof
     floor2 = p.fix_sigma_floor_m**2
     R = sigma_r2 * (geo.K @ geo.K.T) + floor2 * jnp.eye(2)
