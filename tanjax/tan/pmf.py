@@ -32,10 +32,12 @@ and counted in `lost_mass`.
 
 Measurement (`pmf_update`): a terrain sample h (baro height, lag removed, minus the sensor
 height, as for TERCOM) against the map at every grid point; with d = h - h_map(x),
-S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2 (+ the height's spread over the
-point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change over one spacing, with
-`cell_variance`: a point stands for its whole cell, and a coarse grid over steep terrain
-misses the truth's height by up to |grad h| s / 2):
+S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2 + sigma_sf^2 var(h_map) (the
+barometer's scale factor, which the grid does not estimate: its error sf h follows the
+height, and the bias takes up only its mean; var over the map's heights) (+ the height's
+spread over the point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change over one spacing,
+with `cell_variance`: a point stands for its whole cell, and a coarse grid over steep
+terrain misses the truth's height by up to |grad h| s / 2):
 
     p(x) <- p(x) N(d; mu_b, S),  mu_b <- mu_b + v_b / S (d - mu_b),  v_b <- v_b sigma^2 / S,
 
@@ -121,10 +123,18 @@ class PmfConfig:
         },
     )
     map_height_sigma_m: float = field(
-        default=3.0, metadata={"min": 0.0, "max": 1000.0, "doc": "map height error 1-sigma"}
+        default=1.0,
+        metadata={
+            "min": 0.0,
+            "max": 1000.0,
+            "doc": "1-sigma of a sample's error beyond the modelled ones (baro noise, scale factor, cell spread, "
+            "the map error model): on a perfect map what the filter's lag and INS height leave. 1 m with "
+            "cell_variance: mean (e/sigma)^2 N/E 0.54-0.73 in four Table 2 rows, 0.33-0.39 on Terrain 2; "
+            "3 m without it: 0.30-0.82 (100 tracks a row)",
+        },
     )
     cell_variance: bool = field(
-        default=False,
+        default=True,
         metadata={
             "doc": "add each point's height spread over its cell, (dh_N^2 + dh_E^2) / 12 from the grid's own "
             "central differences, to its sample variance (a point stands for its whole cell)"
@@ -151,8 +161,8 @@ class PmfConfig:
             raise ValueError(f"pmf.interpolation = {self.interpolation!r}: expected one of {INTERPOLATIONS}")
 
     def params(self, baro=None, map_error=terrain.PERFECT_MAP, speed_mps=0.0) -> "PmfParams":
-        """Static parameters; `baro` (sensors.BaroParams) gives the white noise and the
-        atmospheric Gauss-Markov drift of the bias (none without it). The map error
+        """Static parameters; `baro` (sensors.BaroParams) gives the white noise, the scale
+        factor and the atmospheric Gauss-Markov drift of the bias (none without it). The map error
         (`map_error`): its white part adds to each sample's variance; its correlated part
         is, along the path, a Gauss-Markov process of variance sigma_c^2 and correlation
         length L, which the marginalised bias carries: sigma_c^2 added to the bias
@@ -174,6 +184,7 @@ class PmfConfig:
             interpolation=self.interpolation,
             meas_var_m2=float(noise**2 + self.map_height_sigma_m**2 + map_error.white_sigma_m**2),
             cell_variance=bool(self.cell_variance),
+            scale_var=0.0 if baro is None else float(baro.scale_factor_sigma) ** 2,
             bias_var_m2=float(self.bias_sigma_m**2 + c2),
             bias_q_m2_per_s=float(q),
             unimodal_tv=float(self.unimodal_tv),
@@ -183,7 +194,9 @@ class PmfConfig:
 
 class PmfParams(NamedTuple):
     """Static (hashable) PMF parameters, from `PmfConfig.params()`: meas_var_m2 is the
-    variance of one terrain sample about the biased map, bias_q_m2_per_s the bias's random
+    variance of one terrain sample about the biased map, scale_var the barometer's scale
+    factor variance (-, times the map's height variance at the update), cell_variance whether
+    each point's height spread over its cell adds to it, bias_q_m2_per_s the bias's random
     walk rate, min_gain_info the least eigenvalue of R^-1 (m^-2) for a hand-over."""
 
     n: int
@@ -197,6 +210,7 @@ class PmfParams(NamedTuple):
     interpolation: str
     meas_var_m2: float
     cell_variance: bool
+    scale_var: float
     bias_var_m2: float
     bias_q_m2_per_s: float
     unimodal_tv: float
@@ -484,7 +498,8 @@ def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params:
     grid point with mass lies on the map."""
     h_map, on_map = grid_heights(state, terrain_map, params)
     d = h_meas - jnp.where(on_map, h_map, 0.0)
-    r = params.meas_var_m2 + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
+    r = params.meas_var_m2 + params.scale_var * jnp.nanvar(terrain_map.heights)  # the scale factor over the map
+    r = r + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
     S = state.bias_var + r
     nu = d - state.bias_mean
     logw = jnp.where(on_map & (state.p > 0), jnp.log(state.p) - 0.5 * nu * nu / S - 0.5 * jnp.log(S), -jnp.inf)
