@@ -378,14 +378,16 @@ def test_baro_bias_gives_no_position_bias():
     # and the same tracks without the bias: the bias moved no track's estimate by more than a metre
     err0, _ = (np.asarray(a) for a in run(keys, 0.0))
     assert np.median(np.abs(err - err0)) < 1.0
-    nees = np.einsum("ti,tij,tj->t", e, np.linalg.inv(cov[ok]), e)
-    # the posterior is consistent (its covariance plus the cells' quantisation): the median of
-    # chi2(2) is 1.39; the sample median of ~190 has a 1-sigma error of 10 %, and the mean is no
-    # test here (a few partly locked tracks have NEES in the hundreds). The cells' height spread
-    # (cell_variance, on by default) is a conservative allowance for the coarse early grid: the
-    # ratio is 0.59 with it (and 0.5 % false locks), 0.85 without it (5.5 % false locks, which
-    # fails the 95 % above); the lower bound is the issue's consistency band, 0.5.
-    assert 0.5 <= np.median(nees) / 1.386 <= 1.3
+    # The posterior is consistent (its covariance plus the cells' quantisation) where the model
+    # is the simulation's: without the cells' height spread (cell_variance, on by default: a
+    # conservative allowance for the coarse early grid, which gives 0.59 here and fewer false
+    # locks). The median of chi2(2) is 1.39; the sample median of ~190 has a 1-sigma error of
+    # 10 %, and the mean is no test here (a few partly locked tracks have NEES in the hundreds).
+    exact = params(grid_points=32, span_floor_m=20.0, cell_variance=False)
+    err, cov = (np.asarray(a) for a in jax.jit(jax.vmap(lambda k: _mc_track(k, lat, lon, 20.0, exact, 30)))(keys))
+    ok = np.all(np.abs(err) < 100.0, axis=1)
+    nees = np.einsum("ti,tij,tj->t", err[ok], np.linalg.inv(cov[ok]), err[ok])
+    assert 0.6 <= np.median(nees) / 1.386 <= 1.3
 
 
 @pytest.mark.parametrize(
