@@ -119,3 +119,29 @@ def consistency(pos_err, pos_sigma, time_s, window_s, fix_accepted, fix_nis, fix
         int(acc.sum()),
         int(np.asarray(fix_reacquired).sum()),
     )
+
+
+class PosteriorEfficiency(NamedTuple):
+    """A terrain-aiding method's own posterior (the point-mass filter's, before its
+    hand-over) against the bound at its fix attempts: N/E (m)."""
+
+    rmse_ne_m: np.ndarray  # [2] rms of its mean's error over the converged tracks and attempts
+    bound_rms_ne_m: np.ndarray  # [2] rms of the PCRB at the same attempts
+    n_attempts: int  # attempts counted per track
+
+
+def posterior_efficiency(tan_posterior, fix_time_s, converged, bound_pos_sigma, time_s, window_s):
+    """RMSE / PCRB of the posterior that a method records at its fix attempts
+    (`tan_posterior` [n, B, 6], io.TAN_POSTERIOR: its mean minus the truth first) inside the
+    window, over the converged tracks, against the bound [K, 3] at the output epochs at
+    those times. The filter's RMSE also holds the drift between hand-overs; this is the
+    method's own (Bergman's comparison)."""
+    fix_time_s, time_s = np.asarray(fix_time_s), np.asarray(time_s)
+    at = window_mask(fix_time_s, window_s) & (fix_time_s <= time_s[-1])
+    err = np.asarray(tan_posterior)[np.asarray(converged, bool)][:, at, :2]
+    bound = np.stack([np.interp(fix_time_s[at], time_s, np.asarray(bound_pos_sigma)[:, i]) for i in range(2)], -1)
+    return PosteriorEfficiency(
+        rmse_ne_m=np.sqrt(np.mean(err**2, axis=(0, 1))),
+        bound_rms_ne_m=np.sqrt(np.mean(bound**2, axis=0)),
+        n_attempts=int(at.sum()),
+    )

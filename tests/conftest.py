@@ -49,6 +49,17 @@ path = "small.h5"
 """
 
 
+# The small scenario lengthened to 240 s over 8 km, for statistics after convergence (the
+# point-mass filter against the bound: tests/test_bound.py, experiments/pmf_efficiency.py).
+LONG_SMALL_OVERRIDES = [
+    "scenario.duration_s=240.0",
+    "scenario.waypoints=[[0.0, -4000.0], [0.0, 4000.0]]",
+    "aiding.baro=[[0.0, 240.0]]",
+    "aiding.odometer=[[0.0, 240.0]]",
+    "aiding.tercom=[[0.0, 240.0]]",
+]
+
+
 @pytest.fixture(scope="session")
 def small_config_path(tmp_path_factory):
     p = tmp_path_factory.mktemp("config") / "small.toml"

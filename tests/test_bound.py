@@ -2,15 +2,24 @@
 a linear Kalman filter with the plane's gradient in H, flat ground gives no horizontal
 terrain information, and the engine's errors never beat the bound."""
 
+import tomllib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import LONG_SMALL_OVERRIDES, SMALL_CONFIG
 from scipy.stats import chi2
 
 import tanjax
 from tanjax import engine, ins, terrain
 from tanjax import filter as filt
+from tanjax.config import apply_overrides, from_dict
+
+# The point-mass filter as Bergman runs it: a grid that resolves the posterior (the
+# default 120 m span floor, kept for the search after a false lock, gives 3.75 m cells) and
+# frequent hand-overs.
+PMF_AT_THE_BOUND = ["tan.method=pmf", "pmf.span_floor_m=30.0", "tercom.fix_interval_samples=4"]
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +124,26 @@ def test_engine_errors_are_not_below_the_bound(small_config, small_truth):
     n = res.output.pos_err.shape[0]
     assert np.all(mse >= bound * chi2.ppf(1e-3, n) / n), (mse, bound)
     np.testing.assert_allclose(res.summary.bound_rms_ned_m, np.sqrt(bound), rtol=1e-12)
+
+
+def test_point_mass_filter_reaches_the_bound_on_a_rough_map():
+    """Bergman's result: after convergence the point-mass filter's posterior mean is
+    efficient. The small fractal map (sigma_T 60 m over 800 m), 240 s, 128 tracks; over the
+    second half, at its fix attempts, the PMF's own RMSE is within 25 % of the PCRB on each
+    axis (measured 1.06 / 1.16 N/E at seed 11, 1.04 / 1.18 at seed 2, standard error 0.03 from
+    the tracks' spread) and not below it beyond sampling error (the chi2 quantile of
+    `test_engine_errors_are_not_below_the_bound`). The grid resolves the posterior (a 30 m
+    span floor: 0.94 m cells; at 120 m its 3.75 m cells held E at 1.66) and hands over every
+    4 samples."""
+    data = apply_overrides(tomllib.loads(SMALL_CONFIG), LONG_SMALL_OVERRIDES)
+    cfg = from_dict(apply_overrides(data, PMF_AT_THE_BOUND))
+    res = tanjax.run(cfg, n_tracks=128)
+    assert res.summary.n_converged == 128
+    window = (120.0, res.time_s[-1])
+    c = res.stats.converged
+    eff = tanjax.metrics.posterior_efficiency(
+        res.output.tan_posterior, res.fix_time_s, c, res.bound.pos_sigma, res.time_s, window
+    )
+    ratio = eff.rmse_ne_m / eff.bound_rms_ne_m
+    assert np.all(ratio <= 1.25), ratio
+    assert np.all(ratio**2 >= chi2.ppf(1e-3, c.sum()) / c.sum()), ratio

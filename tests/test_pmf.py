@@ -23,7 +23,8 @@ from tanjax.tan import PmfConfig, TanConfig, pmf_fix, pmf_init, pmf_moments, pmf
 CELL_M = 30.0
 SHAPE = (128, 128)
 LAT0, LON0 = np.deg2rad(39.9), np.deg2rad(32.8)
-SIGMA_M = math.sqrt(0.5**2 + 1.0**2)  # baro noise and map sigma of PmfConfig's defaults
+MAP_SIGMA_M = 1.0  # the tests' map_height_sigma_m: each synthetic sample has this error beside the baro noise
+SIGMA_M = math.sqrt(0.5**2 + MAP_SIGMA_M**2)  # the sample error the tests simulate and `params` models
 
 
 def smooth_field(seed, corr_cells=3.0, std_m=40.0):
@@ -45,8 +46,9 @@ class _Baro:  # the fields of sensors.BaroParams that PmfConfig.params reads
 
 
 def params(**kw):
-    """Bilinear by default here: the tests' truths and the NumPy reference sample bilinearly."""
-    return PmfConfig(**{"interpolation": "bilinear", **kw}).params(_Baro)
+    """Bilinear by default here: the tests' truths and the NumPy reference sample bilinearly;
+    the likelihood's sigma is the simulated SIGMA_M."""
+    return PmfConfig(**{"interpolation": "bilinear", "map_height_sigma_m": MAP_SIGMA_M, **kw}).params(_Baro)
 
 
 def at_cell(row, col, m=ROUGH):

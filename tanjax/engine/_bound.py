@@ -12,9 +12,12 @@ vehicle's zero clearance: its height minus the sensor height is the ground's und
 h - s = h_ground(N, E) + e, so the sample ties the height error to the position error
 through the slope: H = (dh/dN, dh/dE, 1) on the N/E/D position error (the bicubic gradient
 of the ground the truth drives on), R = the barometer's white noise^2 (the resolution of a
-height) + the mean square of the map's error at the route's samples, the ground (bicubic)
-minus the navigation map (bilinear, as the navigator samples it): its representation error
-and, with a map error, its height error (taken as white).
+height) + the mean square of the map's error at the route's samples, the ground minus the
+navigation map, both bicubic: what no navigator can know (zero on a perfect map; with a map
+error, its height error, taken as white). The bound is any estimator's: a navigator that
+samples the map bilinearly (TERCOM) adds its own representation error, a modelling choice,
+so it is not in R (with it the bound was above the point-mass filter's RMSE, which samples
+the bicubic surface: 0.91 N on a rough map).
 The expectation over the Monte Carlo truths is a single term: every track of a run drives
 the one truth trajectory, and H depends on the truth alone, so the bound is one recursion
 per run, run here in covariance form P = J^-1 with the filter's own sequential Joseph update
@@ -51,14 +54,14 @@ def _condition(est: filt.Estimate, lin: filt.Linearized, enabled, params: Params
 
 def terrain_variance(shared: Shared, params: Params, ground):
     """R of a terrain sample: the barometer's white noise^2 plus the mean square of the map's
-    error at the route's terrain samples, the true ground (bicubic) minus the navigation map
-    (bilinear, as the navigator samples it): its representation error and its height error."""
+    error at the route's terrain samples, the true ground minus the navigation map, both
+    sampled bicubically (zero on a perfect map)."""
     truth, on = shared.epochs.truth, shared.epochs.aids.terrain_sample
     h_true, _ = terrain.height_bicubic(ground, truth.lat, truth.lon)
-    h_map, _ = terrain.height(params.terrain, truth.lat, truth.lon)
+    h_map, _ = terrain.height_bicubic(params.terrain, truth.lat, truth.lon)
     square = jnp.where(on, (h_true - h_map) ** 2, 0.0)
-    representation = jnp.sum(square) / jnp.maximum(jnp.sum(on), 1)
-    return params.baro.noise_sigma**2 + representation
+    map_error = jnp.sum(square) / jnp.maximum(jnp.sum(on), 1)
+    return params.baro.noise_sigma**2 + map_error
 
 
 def bound_epoch(est: filt.Estimate, inputs: EpochInputs, params: Params, shape: EpochShape, ground, terrain_var):

@@ -123,14 +123,13 @@ class PmfConfig:
         },
     )
     map_height_sigma_m: float = field(
-        default=1.0,
+        default=0.0,
         metadata={
             "min": 0.0,
             "max": 1000.0,
             "doc": "1-sigma of a sample's error beyond the modelled ones (baro noise, scale factor, cell spread, "
-            "the map error model): on a perfect map what the filter's lag and INS height leave. 1 m with "
-            "cell_variance: mean (e/sigma)^2 N/E 0.54-0.73 in four Table 2 rows, 0.33-0.39 on Terrain 2; "
-            "3 m without it: 0.30-0.82 (100 tracks a row)",
+            "the map error model). 0 m: mean (e/sigma)^2 N/E 0.44-0.80 in the Table 2 rows, 97 tracks of 100 "
+            "converged without the odometer; 1 m: 0.33-0.73, 92 (100 tracks a row)",
         },
     )
     cell_variance: bool = field(
