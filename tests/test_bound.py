@@ -133,8 +133,8 @@ def test_point_mass_filter_reaches_the_bound_on_a_rough_map():
     axis (measured 1.06 / 1.16 N/E at seed 11, 1.04 / 1.18 at seed 2, standard error 0.03 from
     the tracks' spread) and not below it beyond sampling error (the chi2 quantile of
     `test_engine_errors_are_not_below_the_bound`). The grid resolves the posterior (a 30 m
-    span floor: 0.94 m cells; at 120 m its 3.75 m cells held E at 1.66) and hands over every
-    4 samples."""
+    span floor: 0.94 m cells) and hands over every 4 samples; with the defaults (3.75 m cells,
+    every 16 samples) 1.29 / 2.17 (experiments/pmf_efficiency.py)."""
     data = apply_overrides(tomllib.loads(SMALL_CONFIG), LONG_SMALL_OVERRIDES)
     cfg = from_dict(apply_overrides(data, PMF_AT_THE_BOUND))
     res = tanjax.run(cfg, n_tracks=128)
