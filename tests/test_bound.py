@@ -1,6 +1,7 @@
 """The posterior Cramér–Rao bound (`engine.posterior_bound`): a plane gives the covariance of
 a linear Kalman filter with the plane's gradient in H, flat ground gives no horizontal
-terrain information, and the engine's errors never beat the bound."""
+terrain information, the engine's errors never beat the bound, and the point-mass filter
+reaches it on a rough map."""
 
 import tomllib
 
@@ -17,9 +18,15 @@ from tanjax import filter as filt
 from tanjax.config import apply_overrides, from_dict
 
 # The point-mass filter as Bergman runs it: a grid that resolves the posterior (the
-# default 120 m span floor, kept for the search after a false lock, gives 3.75 m cells) and
-# frequent hand-overs.
-PMF_AT_THE_BOUND = ["tan.method=pmf", "pmf.span_floor_m=30.0", "tercom.fix_interval_samples=4"]
+# default 120 m span floor, kept for the search after a false lock, gives 3.75 m cells),
+# the likelihood of the modelled errors alone (the default's 1 m allowance keeps the
+# drifting Table 2 rows honest) and frequent hand-overs.
+PMF_AT_THE_BOUND = [
+    "tan.method=pmf",
+    "pmf.span_floor_m=30.0",
+    "pmf.map_height_sigma_m=0.0",
+    "tercom.fix_interval_samples=4",
+]
 
 
 @pytest.fixture(scope="module")
@@ -133,8 +140,9 @@ def test_point_mass_filter_reaches_the_bound_on_a_rough_map():
     axis (measured 1.06 / 1.16 N/E at seed 11, 1.04 / 1.18 at seed 2, standard error 0.03 from
     the tracks' spread) and not below it beyond sampling error (the chi2 quantile of
     `test_engine_errors_are_not_below_the_bound`). The grid resolves the posterior (a 30 m
-    span floor: 0.94 m cells) and hands over every 4 samples; with the defaults (3.75 m cells,
-    every 16 samples) 1.29 / 2.17 (experiments/pmf_efficiency.py)."""
+    span floor: 0.94 m cells), takes no allowance beyond the modelled errors and hands over
+    every 4 samples; with 3.75 m cells and every 16 samples 1.29 / 2.17
+    (experiments/pmf_efficiency.py)."""
     data = apply_overrides(tomllib.loads(SMALL_CONFIG), LONG_SMALL_OVERRIDES)
     cfg = from_dict(apply_overrides(data, PMF_AT_THE_BOUND))
     res = tanjax.run(cfg, n_tracks=128)

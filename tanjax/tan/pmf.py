@@ -123,13 +123,14 @@ class PmfConfig:
         },
     )
     map_height_sigma_m: float = field(
-        default=0.0,
+        default=1.0,
         metadata={
             "min": 0.0,
             "max": 1000.0,
             "doc": "1-sigma of a sample's error beyond the modelled ones (baro noise, scale factor, cell spread, "
-            "the map error model). 0 m: mean (e/sigma)^2 N/E 0.44-0.80 in the Table 2 rows, 97 tracks of 100 "
-            "converged without the odometer; 1 m: 0.33-0.73, 92 (100 tracks a row)",
+            "the map error model). 1 m: mean (e/sigma)^2 N/E 0.33-0.73 in the Table 2 rows (100 tracks a row), "
+            "without the odometer 923 of 1,000 converged at 0.78 / 0.81; 0 m: 0.44-0.80 at 100 tracks, but "
+            "without the odometer 906 of 1,000 at 2.90 / 0.84 (overconfident) and 4.52 / 2.81 under the map error",
         },
     )
     cell_variance: bool = field(
