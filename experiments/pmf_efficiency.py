@@ -53,11 +53,11 @@ def main():
     eff = tanjax.metrics.posterior_efficiency(
         o.tan_posterior, res.fix_time_s, c, res.bound.pos_sigma, res.time_s, window
     )
-    at = tanjax.metrics.window_mask(res.fix_time_s, window) & (res.fix_time_s <= res.time_s[-1])
-    pmf, se = ratio_with_error(np.mean(o.tan_posterior[c][:, at, :2] ** 2, axis=1), eff.bound_rms_ne_m)
+    pmf, se = ratio_with_error(eff.track_mean_sq_ne_m2, eff.bound_rms_ne_m)
     w = tanjax.metrics.window_mask(res.time_s, window)
     bound = tanjax.metrics.bound_rms(res.bound.pos_sigma, res.time_s, window)[:2]
     filt, se_f = ratio_with_error(np.mean(o.pos_err[c][:, w, :2] ** 2, axis=1), bound)
+    at = tanjax.metrics.window_mask(res.fix_time_s, window) & (res.fix_time_s <= res.time_s[-1])
     nees = np.nanmean((o.tan_posterior[c][:, at, :2] / o.tan_posterior[c][:, at, 2:4]) ** 2, axis=(0, 1))
     print(
         f"{a.tracks} tracks ({time.perf_counter() - t0:.0f} s), {c.sum()} converged, t >= {a.t0:g} s:\n"

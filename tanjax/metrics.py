@@ -128,6 +128,7 @@ class PosteriorEfficiency(NamedTuple):
     rmse_ne_m: np.ndarray  # [2] rms of its mean's error over the converged tracks and attempts
     bound_rms_ne_m: np.ndarray  # [2] rms of the PCRB at the same attempts
     n_attempts: int  # attempts counted per track
+    track_mean_sq_ne_m2: np.ndarray  # [n converged, 2] each track's mean square error (its spread: the MC error)
 
 
 def posterior_efficiency(tan_posterior, fix_time_s, converged, bound_pos_sigma, time_s, window_s):
@@ -140,8 +141,10 @@ def posterior_efficiency(tan_posterior, fix_time_s, converged, bound_pos_sigma, 
     at = window_mask(fix_time_s, window_s) & (fix_time_s <= time_s[-1])
     err = np.asarray(tan_posterior)[np.asarray(converged, bool)][:, at, :2]
     bound = np.stack([np.interp(fix_time_s[at], time_s, np.asarray(bound_pos_sigma)[:, i]) for i in range(2)], -1)
+    per_track = np.mean(err**2, axis=1)
     return PosteriorEfficiency(
-        rmse_ne_m=np.sqrt(np.mean(err**2, axis=(0, 1))),
+        rmse_ne_m=np.sqrt(np.mean(per_track, axis=0)),
         bound_rms_ne_m=np.sqrt(np.mean(bound**2, axis=0)),
         n_attempts=int(at.sum()),
+        track_mean_sq_ne_m2=per_track,
     )

@@ -91,8 +91,12 @@ def test_bound_on_a_plane_is_the_linear_kalman_filter_with_its_gradient(compiled
     # a metric grid, so its slope in m/m is the plane's to round-off (measured 1.4e-13).
     np.testing.assert_allclose(gradient, np.broadcast_to([0.03, -0.05], gradient.shape), rtol=1e-9)
     var = float(engine.terrain_variance(shared, params, params.terrain))
-    # A plane is its own bilinear interpolant: no representation error, R = baro noise^2.
+    # A perfect map: nothing the navigator cannot know, R = baro noise^2 (on the fractal map
+    # too, whose bilinear interpolant differs from the bicubic ground: that is a navigator's
+    # choice, not in the bound).
     np.testing.assert_allclose(var, params.baro.noise_sigma**2, rtol=1e-9)
+    fractal = compiled[1]
+    assert float(engine.terrain_variance(shared, fractal, fractal.terrain)) == fractal.baro.noise_sigma**2
     ref = _numpy_bound(shared, params, schedule, gradient, var)
     # Two float64 evaluations of one recursion (Joseph vs standard form) over 96 epochs:
     # measured 1.8e-15 relative; 1e-12 leaves room for other summation orders.
