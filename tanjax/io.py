@@ -211,6 +211,7 @@ class ResultsWriter:
             "seed": self.seed,
             "n_tracks": self.n_tracks,
             "map_heights_sha256": p.get("map_heights_sha256", ""),
+            "map_error_sha256": p.get("map_error_sha256", ""),
             "truth_sha256": p.get("truth_sha256", ""),
         }
 

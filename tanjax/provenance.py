@@ -80,6 +80,8 @@ def describe(terrain_map=None, truth=None):
     }
     if terrain_map is not None:
         attrs["map_heights_sha256"] = sha256(terrain_map.heights)
+        if terrain_map.error is not None:  # drawn per track: the field the tracks shift
+            attrs["map_error_sha256"] = sha256(terrain_map.error)
     if truth is not None:
         attrs["truth_sha256"] = io.truth_sha256(truth)
     return attrs
@@ -94,6 +96,7 @@ KEYS = (
     "device_kind",
     "process_count",
     "map_heights_sha256",
+    "map_error_sha256",
     "truth_sha256",
     "wall_s",
     "compile_s",

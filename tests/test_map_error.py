@@ -4,10 +4,12 @@ itself, and the engine drives the truth on the ground while the navigator gets t
 
 import dataclasses
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 import tanjax
-from tanjax import scenario, terrain
+from tanjax import engine, scenario, terrain
 
 
 def test_map_error_has_its_sigmas_and_exponential_correlation():
@@ -54,3 +56,96 @@ def test_engine_drives_on_the_ground_and_navigates_on_the_map(small_config):
     # The navigator's map differs from the ground by the 3 m white error.
     diff = np.asarray(world.terrain_map.heights) - np.asarray(ground.heights)
     np.testing.assert_allclose(diff.std(), 3.0, rtol=0.02)
+
+
+def _rolled(error, shift):
+    """An independent reference of a track's draw: the field rolled so that post (i, j)
+    holds error[(i + s_r) mod rows, (j + s_c) mod cols]."""
+    return np.roll(error, (-int(shift[0]), -int(shift[1])), axis=(0, 1))
+
+
+def test_a_per_track_map_samples_its_shifted_error_as_an_explicit_map():
+    rng = np.random.default_rng(7)
+    rows, cols = 40, 52
+    ground = terrain.metric_map(rng.normal(300.0, 40.0, (rows, cols)), 0.6, -1.4, 30.0, 25.0)
+    error = terrain.map_error((rows, cols), (30.0, 25.0), 2.0, 4.0, 120.0, seed=1)
+    per_track = ground._replace(error=jnp.asarray(error), error_shift=jnp.array([17, 45], jnp.int32))
+    explicit = ground._replace(heights=ground.heights + _rolled(error, (17, 45)))
+    # Points over the whole map and beyond its edge (NaN there in both).
+    row, col = rng.uniform(-2, rows + 1, 500), rng.uniform(-2, cols + 1, 500)
+    lat, lon = ground.lat0 + row * ground.dlat, ground.lon0 + col * ground.dlon
+    for sample in (terrain.height, terrain.gradient, terrain.height_bicubic, terrain.gradient_bicubic):
+        (a, on_a), (b, on_b) = sample(per_track, lat, lon), sample(explicit, lat, lon)
+        np.testing.assert_array_equal(on_a, on_b)
+        # The same posts summed in another order: equal to round-off of 300 m heights.
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    # TERCOM's windows, on the map, across its edge and wholly off it (zero there).
+    size = 12
+    win_a, win_b = terrain.windows(per_track, size), terrain.windows(explicit, size)
+    for r, c in ((3, 5), (-size, 40), (rows - 4, -7), (30, cols - 2), (-size, -size), (rows, cols)):
+        np.testing.assert_allclose(win_a(r, c), win_b(r, c), rtol=0, atol=1e-9)
+
+
+def test_each_track_draws_a_uniform_shift_and_other_maps_are_left_alone(small_truth):
+    rows, cols = 40, 52
+    m = small_truth.ground._replace(error=jnp.zeros((rows, cols)), error_shift=jnp.zeros(2, jnp.int32))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4000)
+    shifts = np.asarray(jax.vmap(lambda k: terrain.with_error_shift(m, k).error_shift)(keys))
+    assert shifts.min(axis=0).tolist() == [0, 0] and shifts.max(axis=0).tolist() == [rows - 1, cols - 1]
+    # Uniform on 0 .. n-1: mean (n - 1) / 2, std (n^2 - 1) / 12 per draw; 4,000 draws put
+    # the mean within 4 standard errors (0.4 / 0.5 posts here) but for 6e-5 of seeds.
+    for axis, n in enumerate((rows, cols)):
+        se = np.sqrt((n * n - 1) / 12 / len(keys))
+        assert abs(shifts[:, axis].mean() - (n - 1) / 2) < 4 * se
+    assert terrain.with_error_shift(small_truth.ground, keys[0]) is small_truth.ground
+
+
+def _per_track(config, **map_error):
+    t = dataclasses.replace(config.terrain, map_error_per_track=True, map_error_seed=2, **map_error)
+    return dataclasses.replace(config, terrain=t)
+
+
+def test_a_track_navigates_on_its_own_draw_of_the_map(small_config):
+    c = _per_track(small_config, map_error_sigma_m=3.0, map_error_correlated_sigma_m=5.0, map_error_correlation_m=300.0)
+    world = tanjax.simulate_truth(c)
+    assert world.terrain_map.heights is world.ground.heights  # the field rides beside the ground
+    run = tanjax.run(c, world, n_tracks=2)
+    error, ground = np.asarray(world.terrain_map.error), np.asarray(world.ground.heights)
+    shifts = []
+    for i in range(2):
+        keys = engine.noise_keys(engine.track_keys(c.monte_carlo.seed, i, 1)[0])
+        shifts.append(np.asarray(terrain.with_error_shift(world.terrain_map, keys.map).error_shift))
+        # The same track (its key) on the one map of its draw, made explicitly.
+        own = world.ground._replace(heights=jnp.asarray(ground + _rolled(error, shifts[i])))
+        alone = tanjax.run(c, world._replace(terrain_map=own), n_tracks=2)
+        # The same posts summed in another order: equal to round-off (metres of error).
+        np.testing.assert_allclose(run.output.pos_err[i], alone.output.pos_err[i], rtol=0, atol=1e-9)
+        # and the other track, on another draw, navigates differently (metres apart).
+        assert np.abs(run.output.pos_err[1 - i] - alone.output.pos_err[1 - i]).max() > 1.0
+    assert not np.array_equal(shifts[0], shifts[1])
+
+
+def _catmull_rom_square_sum(t):
+    """sum_i w_i(t)^2 of the Catmull-Rom weights (the module doc of terrain/_map.py)."""
+    w = np.stack([-(t**3) + 2 * t**2 - t, 3 * t**3 - 5 * t**2 + 2, -3 * t**3 + 4 * t**2 + t, t**3 - t**2]) / 2
+    return np.sum(w**2, axis=0)
+
+
+def test_bound_takes_the_expected_error_of_per_track_draws(small_config):
+    c = _per_track(small_config, map_error_sigma_m=3.0)
+    world = tanjax.simulate_truth(c)
+    _, shared, params = engine.compile_tracks(c, world)
+    r = float(engine.terrain_variance(shared, params, world.ground))
+    # Theory: the ground minus the map is minus the bicubic interpolant of the white error,
+    # whose variance over the draws at fractions (a, b) of a cell is sigma^2 S(a) S(b), S
+    # the sum of the squared cubic weights (the route keeps 800 m inside the map: no edge).
+    truth, on = shared.epochs.truth, np.asarray(shared.epochs.aids.terrain_sample)
+    m = world.ground
+    row = (np.asarray(truth.lat)[on] - float(m.lat0)) / float(m.dlat)
+    col = (np.asarray(truth.lon)[on] - float(m.lon0)) / float(m.dlon)
+    expected = 3.0**2 * np.mean(_catmull_rom_square_sum(row % 1) * _catmull_rom_square_sum(col % 1))
+    # The bound averages 32 x 32 shifts of one field at each of the route's 96 samples:
+    # ~98,000 squares (relative std sqrt 2 each), correlated over a few samples 1.7 cells
+    # apart, so a relative standard error near 1 %; over 8 field seeds the ratio to theory
+    # measured 0.98-1.01 (std 0.95 %). 3 % is three of them.
+    np.testing.assert_allclose(r - params.baro.noise_sigma**2, expected, rtol=0.03)

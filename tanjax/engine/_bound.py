@@ -14,10 +14,10 @@ through the slope: H = (dh/dN, dh/dE, 1) on the N/E/D position error (the bicubi
 of the ground the truth drives on), R = the barometer's white noise^2 (the resolution of a
 height) + the mean square of the map's error at the route's samples, the ground minus the
 navigation map, both bicubic: what no navigator can know (zero on a perfect map; with a map
-error, its height error, taken as white). The bound is any estimator's: a navigator that
-samples the map bilinearly (TERCOM) adds its own representation error, a modelling choice,
-so it is not in R (with it the bound was above the point-mass filter's RMSE, which samples
-the bicubic surface: 0.91 N on a rough map).
+error, its height error, taken as white; drawn per track, its expectation over the draws).
+The bound is any estimator's: a navigator that samples the map bilinearly (TERCOM) adds its
+own representation error, a modelling choice, so it is not in R (with it the bound was above
+the point-mass filter's RMSE, which samples the bicubic surface: 0.91 N on a rough map).
 The expectation over the Monte Carlo truths is a single term: every track of a run drives
 the one truth trajectory, and H depends on the truth alone, so the bound is one recursion
 per run, run here in covariance form P = J^-1 with the filter's own sequential Joseph update
@@ -52,15 +52,31 @@ def _condition(est: filt.Estimate, lin: filt.Linearized, enabled, params: Params
     return est
 
 
+SHIFT_LATTICE = 32  # a map error drawn per track: its expectation over 32 x 32 shifts
+
+
 def terrain_variance(shared: Shared, params: Params, ground):
     """R of a terrain sample: the barometer's white noise^2 plus the mean square of the map's
     error at the route's terrain samples, the true ground minus the navigation map, both
-    sampled bicubically (zero on a perfect map)."""
+    sampled bicubically (zero on a perfect map). A map error drawn per track enters as its
+    expectation over the draws: the mean over a SHIFT_LATTICE^2 lattice of shifts, evenly
+    spaced over the field's period (`terrain.with_error_shift`)."""
     truth, on = shared.epochs.truth, shared.epochs.aids.terrain_sample
     h_true, _ = terrain.height_bicubic(ground, truth.lat, truth.lon)
-    h_map, _ = terrain.height_bicubic(params.terrain, truth.lat, truth.lon)
-    square = jnp.where(on, (h_true - h_map) ** 2, 0.0)
-    map_error = jnp.sum(square) / jnp.maximum(jnp.sum(on), 1)
+
+    def mean_square(nav_map):
+        h_map, _ = terrain.height_bicubic(nav_map, truth.lat, truth.lon)
+        return jnp.sum(jnp.where(on, (h_true - h_map) ** 2, 0.0)) / jnp.maximum(jnp.sum(on), 1)
+
+    nav_map = params.terrain
+    if nav_map.error is None:
+        map_error = mean_square(nav_map)
+    else:
+        k = jnp.arange(SHIFT_LATTICE)
+        rows, cols = nav_map.error.shape
+        shifts = jnp.stack(jnp.meshgrid(k * rows // SHIFT_LATTICE, k * cols // SHIFT_LATTICE), -1).reshape(-1, 2)
+        squares = jax.lax.map(lambda s: mean_square(nav_map._replace(error_shift=s.astype(jnp.int32))), shifts)
+        map_error = jnp.mean(squares)
     return params.baro.noise_sigma**2 + map_error
 
 

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from tanjax import earth, ins, sensors
+from tanjax import earth, ins, sensors, terrain
 from tanjax import filter as filt
 from tanjax.engine._schedule import EpochInputs, EpochShape, Schedule, Shared, TruthSample
 from tanjax.engine._tan import FixRecord, Sample, method_of, no_fix
@@ -48,6 +48,7 @@ class NoiseKeys(NamedTuple):
     odometer: jax.Array
     gps: jax.Array
     filter: jax.Array
+    map: jax.Array  # the track's draw of a map error drawn per track
 
 
 class SensorStates(NamedTuple):
@@ -90,9 +91,16 @@ def noise_keys(key) -> NoiseKeys:
     return NoiseKeys(*(jax.random.fold_in(key, i) for i in range(len(NoiseKeys._fields))))
 
 
+def track_params(params: Params, keys: NoiseKeys) -> Params:
+    """The parameters of one track: its own navigation map where the map error is drawn per
+    track (`terrain.with_error_shift`), else the run's."""
+    return params._replace(terrain=terrain.with_error_shift(params.terrain, keys.map))
+
+
 def init_track(keys: NoiseKeys, nav0: ins.NavState, params: Params, method) -> TrackState:
     """A track at t = 0: its initial estimate errors, sensor turn-on errors and the state of
     the terrain-aiding method whose static parameters are `method`."""
+    params = track_params(params, keys)
     k_imu, k_baro, k_odometer, k_gps, k_estimate = jax.random.split(keys.init, 5)
     estimate = filt.init_estimate(k_estimate, nav0, params.filter)
     return TrackState(
@@ -224,6 +232,7 @@ def block_step(state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Pa
 
     b may be traced: one compile serves every block. -> (state, BlockOutput).
     """
+    params = track_params(params, keys)
     at = lambda a: jax.lax.dynamic_index_in_dim(a, b, keepdims=False)
     epochs = jax.tree.map(at, shared.epochs)  # each leaf [O, E, ...]
     step = lambda s, inputs: (epoch_step(s, inputs, keys, params, schedule.epoch, method), None)

@@ -498,7 +498,7 @@ def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params:
     grid point with mass lies on the map."""
     h_map, on_map = grid_heights(state, terrain_map, params)
     d = h_meas - jnp.where(on_map, h_map, 0.0)
-    r = params.meas_var_m2 + params.scale_var * jnp.nanvar(terrain_map.heights)  # the scale factor over the map
+    r = params.meas_var_m2 + params.scale_var * terrain.height_variance(terrain_map)  # the scale factor over the map
     r = r + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
     S = state.bias_var + r
     nu = d - state.bias_mean

@@ -393,14 +393,13 @@ def correlation_surface(terrain_map: terrain.TerrainMap, lat, lon, h_meas, windo
     row, col = terrain.grid_coords(terrain_map, lat, lon)
     r0, fr, ok_r = _axis_cells(row, rows, w)
     c0, fc, ok_c = _axis_cells(col, cols, w)
-    pad = 2 * w + 1  # a slice with any candidate shift is never clamped
-    padded = jnp.pad(terrain_map.heights, pad)
+    window = terrain.windows(terrain_map, 2 * w + 2)  # r - w >= -2w - 1: never clamped
     points = (r0, c0, fr, fc, h_meas)
 
     def diff(point):
         """d = h_meas - h_map over the window for one point: one slice, fixed weights."""
         r, c, a, b, h = point
-        patch = lax.dynamic_slice(padded, (r - w + pad, c - w + pad), (2 * w + 2, 2 * w + 2))
+        patch = window(r - w, c - w)
         h_c = patch[:, :-1] + b * (patch[:, 1:] - patch[:, :-1])
         return h - (h_c[:-1] + a * (h_c[1:] - h_c[:-1]))
 

@@ -21,7 +21,10 @@ from tanjax.terrain._map import (
     grid_coords,
     height,
     height_bicubic,
+    height_variance,
     metric_map,
+    windows,
+    with_error_shift,
 )
 from tanjax.terrain._plot import bounds_deg, describe, draw_hillshade, plot_terrain
 from tanjax.terrain._roughness import (
@@ -71,12 +74,15 @@ __all__ = [
     "grid_coords",
     "height",
     "height_bicubic",
+    "height_variance",
     "jacksboro",
     "load_file",
     "load_map",
     "load_raster",
     "load_terrain",
     "navigation_map",
+    "windows",
+    "with_error_shift",
     "map_centre",
     "metric_map",
     "open_map",

@@ -33,8 +33,10 @@ class TerrainConfig:
 
     The map built is the ground the vehicle drives on; the navigator's map is that ground
     plus the map error (`navigation_map`): white per post (map_error_sigma_m) and spatially
-    correlated (map_error_correlated_sigma_m, correlation map_error_correlation_m), one
-    draw per run (map_error_seed), shared by all tracks. Both zero: a perfect map.
+    correlated (map_error_correlated_sigma_m, correlation map_error_correlation_m), drawn
+    from map_error_seed: one draw shared by all tracks (one real map), or with
+    map_error_per_track each track its own draw, the field cyclically shifted by a random
+    number of posts per track (`terrain.with_error_shift`). Both zero: a perfect map.
     """
 
     source: str = field(default="jacksboro", metadata={"choices": SOURCES, "doc": "where the map comes from"})
@@ -81,8 +83,9 @@ class TerrainConfig:
     map_error_correlation_m: float = field(
         default=1000.0, metadata={"min": 1.0, "max": 1e6, "doc": "correlation length of that part, exp(-r / L)"}
     )
-    map_error_seed: int = field(
-        default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "seed of the map error (one map per run)"}
+    map_error_seed: int = field(default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "seed of the map error field"})
+    map_error_per_track: bool = field(
+        default=False, metadata={"doc": "each track its own draw (a per-track shift of the field); false: one map"}
     )
 
     def map_error_model(self) -> "MapErrorModel":
@@ -178,7 +181,9 @@ PERFECT_MAP = MapErrorModel()  # no map error
 
 def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
     """The navigator's map: the ground's heights plus the configured map error
-    (`_synthetic.map_error`); the ground itself when the map is perfect."""
+    (`_synthetic.map_error`); the ground itself when the map is perfect. With
+    map_error_per_track the map keeps the ground's heights and carries the field, each
+    track drawing its shift of it (`with_error_shift`; shift zero until then)."""
     if not (cfg.map_error_sigma_m or cfg.map_error_correlated_sigma_m):
         return ground
     heights = np.asarray(ground.heights)
@@ -190,6 +195,8 @@ def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
         cfg.map_error_correlation_m,
         cfg.map_error_seed,
     )
+    if cfg.map_error_per_track:
+        return ground._replace(error=jnp.asarray(error), error_shift=jnp.zeros(2, jnp.int32))
     return ground._replace(heights=jnp.asarray(heights + error))
 
 

@@ -50,8 +50,8 @@ def jacksboro(resample_arcsec=None) -> TerrainMap:
 
 
 @jax.jit
-def _bicubic_grid(heights, rows_f, cols_f):
-    h, _, _, _ = _bicubic(heights, rows_f[:, None], cols_f[None, :])
+def _bicubic_grid(m: TerrainMap, rows_f, cols_f):
+    h, _, _, _ = _bicubic(m, rows_f[:, None], cols_f[None, :])
     return h
 
 
@@ -66,7 +66,7 @@ def resample(m: TerrainMap, arcsec) -> TerrainMap:
     ratio_r, ratio_c = d / float(m.dlat), d / float(m.dlon)
     n_r = int(np.floor((rows - 1) / ratio_r + 1e-9)) + 1
     n_c = int(np.floor((cols - 1) / ratio_c + 1e-9)) + 1
-    h = _bicubic_grid(m.heights, np.arange(n_r) * ratio_r, np.arange(n_c) * ratio_c)
+    h = _bicubic_grid(m, np.arange(n_r) * ratio_r, np.arange(n_c) * ratio_c)
     return geographic_map(h, m.lat0, m.lon0, d, d)
 
 

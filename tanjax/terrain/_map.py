@@ -20,6 +20,13 @@ exactly, and its error on a smooth surface is
 |e| <= (h_r^3 max|f_rrr| + h_c^3 max|f_ccc|) / (36 sqrt 3) + O(h^4). At the map edge the
 missing neighbour is Keys' cubic extrapolation p_-1 = 3 p_0 - 3 p_1 + p_2 (and mirror),
 which keeps the O(h^3) accuracy up to the edge; a map needs >= 3 cells per axis for it.
+
+A navigation map whose error is drawn per track carries the ground's heights, one periodic
+error field E and the track's cyclic shift s of it (`with_error_shift`): its height at post
+(i, j) is heights[i, j] + E[(i + s_r) mod rows, (j + s_c) mod cols]. E is synthesised by FFT
+on the map's grid, so its covariance is circulant and every shift is an exact draw of the
+same stationary error; tracks' errors are shifts of one another, uncorrelated at shifts apart
+beyond the error's correlation length. Every sampler here (and `windows`) reads posts so.
 """
 
 from typing import NamedTuple
@@ -37,7 +44,9 @@ class TerrainMap(NamedTuple):
     lat0, lon0: centre of cell [0, 0] (rad); dlat, dlon: cell spacing (rad, > 0);
     spacing_m: nominal (north, east) cell size in metres at the map centre;
     origin_m: for metric grids, the (north, east) offset of cell [0, 0] from the metric
-    origin at (lat0, lon0) (zero for geographic grids).
+    origin at (lat0, lon0) (zero for geographic grids);
+    error, error_shift: a map error drawn per track (module doc): the field [rows, cols] and
+    this track's shift (int32 [2], rows and cols); None for a map whose heights are its own.
     """
 
     heights: jax.Array
@@ -47,6 +56,8 @@ class TerrainMap(NamedTuple):
     dlon: jax.Array
     spacing_m: jax.Array
     origin_m: jax.Array
+    error: jax.Array | None = None
+    error_shift: jax.Array | None = None
 
     @property
     def shape(self):
@@ -87,6 +98,53 @@ def metric_map(heights, origin_lat, origin_lon, spacing_n_m, spacing_e_m, first_
     )
 
 
+def with_error_shift(m: TerrainMap, key) -> TerrainMap:
+    """The map of one track: a per-track map error shifted by a uniform random number of
+    posts on each axis (drawn from `key`); any other map as it is."""
+    if m is None or m.error is None:
+        return m
+    shift = jax.random.randint(key, (2,), 0, jnp.array(m.error.shape, dtype=jnp.int32))
+    return m._replace(error_shift=shift.astype(jnp.int32))
+
+
+def _posts(m: TerrainMap, r, c):
+    """The map's heights at integer posts (r, c) on the map: the heights, plus the track's
+    shifted error where the error is drawn per track."""
+    h = m.heights[r, c]
+    if m.error is None:
+        return h
+    rows, cols = m.error.shape
+    return h + m.error[(r + m.error_shift[0]) % rows, (c + m.error_shift[1]) % cols]
+
+
+def height_variance(m: TerrainMap):
+    """The variance of the map's heights over its posts (voids skipped); with an error drawn
+    per track, the ground's plus the error's (independent: zero covariance in expectation)."""
+    v = jnp.nanvar(m.heights)
+    return v if m.error is None else v + jnp.var(m.error)
+
+
+def windows(m: TerrainMap, size: int):
+    """A function (r, c) -> the map's heights [size, size] at posts r .. r + size - 1 by
+    c .. c + size - 1, zero off the map, for any r, c with |r|, |c| <= size beyond the map:
+    many windows of one map, padded once (`lax.dynamic_slice`: r, c may be traced)."""
+    rows, cols = m.heights.shape
+    padded = jnp.pad(m.heights, size)
+    if m.error is None:
+        return lambda r, c: jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
+    wrapped = jnp.pad(m.error, ((0, size), (0, size)), mode="wrap")
+    k = jnp.arange(size)
+
+    def window(r, c):
+        h = jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
+        start = ((r + m.error_shift[0]) % rows, (c + m.error_shift[1]) % cols)
+        e = jax.lax.dynamic_slice(wrapped, start, (size, size))
+        on = ((r + k >= 0) & (r + k < rows))[:, None] & ((c + k >= 0) & (c + k < cols))[None, :]
+        return h + jnp.where(on, e, 0.0)
+
+    return window
+
+
 def grid_coords(m: TerrainMap, lat, lon):
     """Fractional (row, col) of geodetic points."""
     return (lat - m.lat0) / m.dlat, (lon - m.lon0) / m.dlon
@@ -105,10 +163,8 @@ def _cell(m: TerrainMap, row, col):
 def height(m: TerrainMap, lat, lon):
     """Bilinear terrain height at geodetic points; (NaN, False) off the map, never clamped."""
     r0, c0, fr, fc, on_map = _cell(m, *grid_coords(m, lat, lon))
-    H = m.heights
-    h = (1 - fr) * ((1 - fc) * H[r0, c0] + fc * H[r0, c0 + 1]) + fr * (
-        (1 - fc) * H[r0 + 1, c0] + fc * H[r0 + 1, c0 + 1]
-    )
+    p00, p01, p10, p11 = (_posts(m, r0 + i, c0 + j) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    h = (1 - fr) * ((1 - fc) * p00 + fc * p01) + fr * ((1 - fc) * p10 + fc * p11)
     on_map = on_map & jnp.isfinite(h)
     return jnp.where(on_map, h, jnp.nan), on_map
 
@@ -126,9 +182,9 @@ def _ned_gradient(m: TerrainMap, lat, dh_drow, dh_dcol, on_map):
 def gradient(m: TerrainMap, lat, lon):
     """Gradient of the bilinear surface (dh/dnorth, dh/deast) in m/m; NaN off the map."""
     r0, c0, fr, fc, on_map = _cell(m, *grid_coords(m, lat, lon))
-    H = m.heights
-    dh_drow = (1 - fc) * (H[r0 + 1, c0] - H[r0, c0]) + fc * (H[r0 + 1, c0 + 1] - H[r0, c0 + 1])
-    dh_dcol = (1 - fr) * (H[r0, c0 + 1] - H[r0, c0]) + fr * (H[r0 + 1, c0 + 1] - H[r0 + 1, c0])
+    p00, p01, p10, p11 = (_posts(m, r0 + i, c0 + j) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    dh_drow = (1 - fc) * (p10 - p00) + fc * (p11 - p01)
+    dh_dcol = (1 - fr) * (p01 - p00) + fr * (p11 - p10)
     return _ned_gradient(m, lat, dh_drow, dh_dcol, on_map)
 
 
@@ -158,12 +214,12 @@ def _cubic_weights(t, first, last):
     return fold(*w), fold(*dw)
 
 
-def _bicubic(H, row, col):
+def _bicubic(m: TerrainMap, row, col):
     """Bicubic height and (dh/drow, dh/dcol) at fractional grid points, and the on-map flag.
 
     The 16 taps are written out elementwise (no [..., 4, 4] reduction) so that they fuse.
     """
-    rows, cols = H.shape
+    rows, cols = m.heights.shape
     if rows < 3 or cols < 3:
         raise ValueError(f"bicubic sampling needs at least 3 x 3 cells, not {rows} x {cols}")
     on_map = (row >= 0) & (row <= rows - 1) & (col >= 0) & (col <= cols - 1)
@@ -177,7 +233,7 @@ def _bicubic(H, row, col):
     ci = [jnp.clip(c0 + k, 0, cols - 1) for k in range(-1, 3)]
     h = dh_drow = dh_dcol = 0.0
     for i in range(4):
-        taps = [H[ri[i], c] for c in ci]
+        taps = [_posts(m, ri[i], c) for c in ci]
         line = sum(w * p for w, p in zip(wc, taps))
         dline = sum(w * p for w, p in zip(dwc, taps))
         h = h + wr[i] * line
@@ -189,7 +245,7 @@ def _bicubic(H, row, col):
 @jax.jit
 def height_bicubic(m: TerrainMap, lat, lon):
     """Bicubic (Catmull-Rom) terrain height at geodetic points; (NaN, False) off the map."""
-    h, _, _, on_map = _bicubic(m.heights, *grid_coords(m, lat, lon))
+    h, _, _, on_map = _bicubic(m, *grid_coords(m, lat, lon))
     on_map = on_map & jnp.isfinite(h)
     return jnp.where(on_map, h, jnp.nan), on_map
 
@@ -197,7 +253,7 @@ def height_bicubic(m: TerrainMap, lat, lon):
 @jax.jit
 def gradient_bicubic(m: TerrainMap, lat, lon):
     """Gradient of the bicubic surface (dh/dnorth, dh/deast) in m/m; NaN off the map."""
-    _, dh_drow, dh_dcol, on_map = _bicubic(m.heights, *grid_coords(m, lat, lon))
+    _, dh_drow, dh_dcol, on_map = _bicubic(m, *grid_coords(m, lat, lon))
     return _ned_gradient(m, lat, dh_drow, dh_dcol, on_map)
 
 
