@@ -7,9 +7,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import tanjax
 from tanjax import engine, scenario, terrain
+from tanjax.config import ConfigError
 
 
 def test_map_error_has_its_sigmas_and_exponential_correlation():
@@ -58,19 +60,20 @@ def test_engine_drives_on_the_ground_and_navigates_on_the_map(small_config):
     np.testing.assert_allclose(diff.std(), 3.0, rtol=0.02)
 
 
-def _rolled(error, shift):
-    """An independent reference of a track's draw: the field rolled so that post (i, j)
-    holds error[(i + s_r) mod rows, (j + s_c) mod cols]."""
-    return np.roll(error, (-int(shift[0]), -int(shift[1])), axis=(0, 1))
+def _rolled(error, shift, shape):
+    """An independent reference of a track's draw on a map of `shape`: the field rolled so
+    that post (i, j) holds error[(i + s_r) mod R, (j + s_c) mod C], cut to the map."""
+    return np.roll(error, (-int(shift[0]), -int(shift[1])), axis=(0, 1))[: shape[0], : shape[1]]
 
 
 def test_a_per_track_map_samples_its_shifted_error_as_an_explicit_map():
     rng = np.random.default_rng(7)
     rows, cols = 40, 52
     ground = terrain.metric_map(rng.normal(300.0, 40.0, (rows, cols)), 0.6, -1.4, 30.0, 25.0)
-    error = terrain.map_error((rows, cols), (30.0, 25.0), 2.0, 4.0, 120.0, seed=1)
-    per_track = ground._replace(error=jnp.asarray(error), error_shift=jnp.array([17, 45], jnp.int32))
-    explicit = ground._replace(heights=ground.heights + _rolled(error, (17, 45)))
+    error = terrain.map_error((2 * rows, 3 * cols), (30.0, 25.0), 2.0, 4.0, 120.0, seed=1)  # a larger period
+    shift = (57, 130)  # wraps both axes
+    per_track = ground._replace(error=jnp.asarray(error), error_shift=jnp.array(shift, jnp.int32))
+    explicit = ground._replace(heights=ground.heights + _rolled(error, shift, (rows, cols)))
     # Points over the whole map and beyond its edge (NaN there in both).
     row, col = rng.uniform(-2, rows + 1, 500), rng.uniform(-2, cols + 1, 500)
     lat, lon = ground.lat0 + row * ground.dlat, ground.lon0 + col * ground.dlon
@@ -87,7 +90,7 @@ def test_a_per_track_map_samples_its_shifted_error_as_an_explicit_map():
 
 
 def test_each_track_draws_a_uniform_shift_and_other_maps_are_left_alone(small_truth):
-    rows, cols = 40, 52
+    rows, cols = 40, 52  # the field's shape: the shift covers its whole period
     m = small_truth.ground._replace(error=jnp.zeros((rows, cols)), error_shift=jnp.zeros(2, jnp.int32))
     keys = jax.random.split(jax.random.PRNGKey(0), 4000)
     shifts = np.asarray(jax.vmap(lambda k: terrain.with_error_shift(m, k).error_shift)(keys))
@@ -109,6 +112,8 @@ def test_a_track_navigates_on_its_own_draw_of_the_map(small_config):
     c = _per_track(small_config, map_error_sigma_m=3.0, map_error_correlated_sigma_m=5.0, map_error_correlation_m=300.0)
     world = tanjax.simulate_truth(c)
     assert world.terrain_map.heights is world.ground.heights  # the field rides beside the ground
+    scale = c.terrain.map_error_field_scale
+    assert world.terrain_map.error.shape == tuple(scale * n for n in world.ground.shape)
     run = tanjax.run(c, world, n_tracks=2)
     error, ground = np.asarray(world.terrain_map.error), np.asarray(world.ground.heights)
     shifts = []
@@ -116,7 +121,7 @@ def test_a_track_navigates_on_its_own_draw_of_the_map(small_config):
         keys = engine.noise_keys(engine.track_keys(c.monte_carlo.seed, i, 1)[0])
         shifts.append(np.asarray(terrain.with_error_shift(world.terrain_map, keys.map).error_shift))
         # The same track (its key) on the one map of its draw, made explicitly.
-        own = world.ground._replace(heights=jnp.asarray(ground + _rolled(error, shifts[i])))
+        own = world.ground._replace(heights=jnp.asarray(ground + _rolled(error, shifts[i], ground.shape)))
         alone = tanjax.run(c, world._replace(terrain_map=own), n_tracks=2)
         # The same posts summed in another order: equal to round-off (metres of error).
         np.testing.assert_allclose(run.output.pos_err[i], alone.output.pos_err[i], rtol=0, atol=1e-9)
@@ -144,8 +149,15 @@ def test_bound_takes_the_expected_error_of_per_track_draws(small_config):
     row = (np.asarray(truth.lat)[on] - float(m.lat0)) / float(m.dlat)
     col = (np.asarray(truth.lon)[on] - float(m.lon0)) / float(m.dlon)
     expected = 3.0**2 * np.mean(_catmull_rom_square_sum(row % 1) * _catmull_rom_square_sum(col % 1))
-    # The bound averages 32 x 32 shifts of one field at each of the route's 96 samples:
-    # ~98,000 squares (relative std sqrt 2 each), correlated over a few samples 1.7 cells
-    # apart, so a relative standard error near 1 %; over 8 field seeds the ratio to theory
-    # measured 0.98-1.01 (std 0.95 %). 3 % is three of them.
+    # The bound averages 32 x 32 shifts of one field (4 x 4 maps) at each of the route's 96
+    # samples: ~98,000 squares (relative std sqrt 2 each), correlated over a few samples 1.7
+    # cells apart, so a relative standard error near 1 %; over 8 field seeds the ratio to
+    # theory measured 0.99-1.02 (std 0.8 %). 3 % is more than three of them.
     np.testing.assert_allclose(r - params.baro.noise_sigma**2, expected, rtol=0.03)
+
+
+def test_a_per_track_field_too_large_is_one_line_naming_the_key(small_config):
+    c = _per_track(small_config, map_error_sigma_m=3.0, map_error_field_scale=8)
+    big = dataclasses.replace(c.terrain, size_km=33.0)  # 1,101 cells a side: 8 x 8 maps of it are 77 M posts
+    with pytest.raises(ConfigError, match=r"small\.toml: terrain\.map_error_field_scale = 8: .*at most"):
+        tanjax.simulate_truth(dataclasses.replace(c, terrain=big))

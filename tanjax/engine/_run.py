@@ -62,14 +62,15 @@ def simulate_truth(config: Config, ground=None) -> World:
     and the navigation map, the ground plus the map error (`terrain.navigation_map`); all
     computed once, shared by all tracks."""
     from tanjax.scenario import ScenarioError, build_truth
-    from tanjax.terrain import navigation_map
+    from tanjax.terrain import TerrainError, navigation_map
 
     ground = load_map(config) if ground is None else ground
     try:
         truth = build_truth(config.scenario, ground)
-    except ScenarioError as e:
+        terrain_map = navigation_map(ground, config.terrain)
+    except (ScenarioError, TerrainError) as e:
         raise ConfigError(f"{config.source}: {e}") from None
-    return World(truth=truth, terrain_map=navigation_map(ground, config.terrain), ground=ground)
+    return World(truth=truth, terrain_map=terrain_map, ground=ground)
 
 
 def build_params(config: Config, terrain_map) -> Params:

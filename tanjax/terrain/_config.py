@@ -18,6 +18,7 @@ PRESETS = {"paper_terrain1": syn.paper_terrain1, "paper_terrain2": syn.paper_ter
 RASTER_SUFFIXES = (".dt0", ".dt1", ".dt2", ".tif", ".tiff")
 HDF5_SUFFIXES = (".h5", ".hdf5")
 MAX_CELLS_PER_SIDE = 8001  # 64 M cells, 0.5 GB of float64
+MAX_ERROR_POSTS = 2**26  # a map error field of 64 M posts, 0.5 GB of float64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +37,10 @@ class TerrainConfig:
     correlated (map_error_correlated_sigma_m, correlation map_error_correlation_m), drawn
     from map_error_seed: one draw shared by all tracks (one real map), or with
     map_error_per_track each track its own draw, the field cyclically shifted by a random
-    number of posts per track (`terrain.with_error_shift`). Both zero: a perfect map.
+    number of posts per track (`terrain.with_error_shift`); that field spans
+    map_error_field_scale map sizes per axis, so that the tracks' correlated errors are nearly
+    independent (two tracks' mean correlation is about 2 pi L^2 / the field's area, L the
+    correlation length). Both zero: a perfect map.
     """
 
     source: str = field(default="jacksboro", metadata={"choices": SOURCES, "doc": "where the map comes from"})
@@ -86,6 +90,10 @@ class TerrainConfig:
     map_error_seed: int = field(default=0, metadata={"min": 0, "max": 2**32 - 1, "doc": "seed of the map error field"})
     map_error_per_track: bool = field(
         default=False, metadata={"doc": "each track its own draw (a per-track shift of the field); false: one map"}
+    )
+    map_error_field_scale: int = field(
+        default=4,
+        metadata={"min": 1, "max": 8, "doc": "per-track draws: the field's period in map sizes per axis"},
     )
 
     def map_error_model(self) -> "MapErrorModel":
@@ -182,13 +190,20 @@ PERFECT_MAP = MapErrorModel()  # no map error
 def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
     """The navigator's map: the ground's heights plus the configured map error
     (`_synthetic.map_error`); the ground itself when the map is perfect. With
-    map_error_per_track the map keeps the ground's heights and carries the field, each
-    track drawing its shift of it (`with_error_shift`; shift zero until then)."""
+    map_error_per_track the map keeps the ground's heights and carries the field (of
+    map_error_field_scale map sizes per axis), each track drawing its shift of it
+    (`with_error_shift`; shift zero until then)."""
     if not (cfg.map_error_sigma_m or cfg.map_error_correlated_sigma_m):
         return ground
     heights = np.asarray(ground.heights)
+    scale = cfg.map_error_field_scale if cfg.map_error_per_track else 1
+    if scale * scale * heights.size > MAX_ERROR_POSTS:
+        raise TerrainError(
+            f"terrain.map_error_field_scale = {scale!r}: a {scale * heights.shape[0]} x {scale * heights.shape[1]} "
+            f"error field for a {heights.shape[0]} x {heights.shape[1]} map (at most {MAX_ERROR_POSTS} posts)"
+        )
     error = syn.map_error(
-        heights.shape,
+        (scale * heights.shape[0], scale * heights.shape[1]),
         np.asarray(ground.spacing_m),
         cfg.map_error_sigma_m,
         cfg.map_error_correlated_sigma_m,

@@ -133,11 +133,12 @@ def windows(m: TerrainMap, size: int):
     if m.error is None:
         return lambda r, c: jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
     wrapped = jnp.pad(m.error, ((0, size), (0, size)), mode="wrap")
+    period = m.error.shape
     k = jnp.arange(size)
 
     def window(r, c):
         h = jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
-        start = ((r + m.error_shift[0]) % rows, (c + m.error_shift[1]) % cols)
+        start = ((r + m.error_shift[0]) % period[0], (c + m.error_shift[1]) % period[1])
         e = jax.lax.dynamic_slice(wrapped, start, (size, size))
         on = ((r + k >= 0) & (r + k < rows))[:, None] & ((c + k >= 0) & (c + k < cols))[None, :]
         return h + jnp.where(on, e, 0.0)
