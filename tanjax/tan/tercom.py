@@ -16,9 +16,9 @@ and TERCOM scores every shift of a search window with a metric of d_k = h_meas_k
 One track per call (the engine vmaps). Pipeline of `tercom_fix`:
 
 1. Window gather. A whole-cell shift keeps a point's bilinear fractions, so each point's
-   [2W+2, 2W+2] map patch is sliced once (`lax.dynamic_slice` on the map zero-padded by
-   2W+1 cells) and combined with its four fixed weights into the [2W+1, 2W+1] shifted heights,
-   accumulated over the points by a scan. A cell is a candidate when the whole shifted
+   [2W+2, 2W+2] map patch is sliced once (`terrain.windows`: the map zero-padded once,
+   a per-track map error added) and combined with its four fixed weights into the
+   [2W+1, 2W+1] shifted heights, accumulated over the points by a scan. A cell is a candidate when the whole shifted
    profile lies on the map and, with `window_from_sigma`, when its N/E offset v lies in
    the k-sigma ellipse v^T P^-1 v <= k^2 of the filter's position covariance P or within
    min_window_cells of the INS position (a converged filter still searches its neighbours).

@@ -22,11 +22,12 @@ missing neighbour is Keys' cubic extrapolation p_-1 = 3 p_0 - 3 p_1 + p_2 (and m
 which keeps the O(h^3) accuracy up to the edge; a map needs >= 3 cells per axis for it.
 
 A navigation map whose error is drawn per track carries the ground's heights, one periodic
-error field E and the track's cyclic shift s of it (`with_error_shift`): its height at post
-(i, j) is heights[i, j] + E[(i + s_r) mod rows, (j + s_c) mod cols]. E is synthesised by FFT
-on the map's grid, so its covariance is circulant and every shift is an exact draw of the
-same stationary error; tracks' errors are shifts of one another, uncorrelated at shifts apart
-beyond the error's correlation length. Every sampler here (and `windows`) reads posts so.
+error field E [R, C] (a whole number of map sizes per axis) and the track's cyclic shift s of
+it (`with_error_shift`): its height at post (i, j) is heights[i, j] + E[(i + s_r) mod R,
+(j + s_c) mod C]. E is synthesised by FFT on its own grid, so its covariance is circulant and
+every shift is an exact draw of the same stationary error; tracks' errors are shifts of one
+another, uncorrelated at shifts apart beyond the error's correlation length. Every sampler
+here (and `windows`) reads posts so.
 """
 
 from typing import NamedTuple
@@ -45,8 +46,8 @@ class TerrainMap(NamedTuple):
     spacing_m: nominal (north, east) cell size in metres at the map centre;
     origin_m: for metric grids, the (north, east) offset of cell [0, 0] from the metric
     origin at (lat0, lon0) (zero for geographic grids);
-    error, error_shift: a map error drawn per track (module doc): the field [rows, cols] and
-    this track's shift (int32 [2], rows and cols); None for a map whose heights are its own.
+    error, error_shift: a map error drawn per track (module doc): the field [R, C] and this
+    track's shift (int32 [2], rows and cols); None for a map whose heights are its own.
     """
 
     heights: jax.Array
@@ -113,8 +114,8 @@ def _posts(m: TerrainMap, r, c):
     h = m.heights[r, c]
     if m.error is None:
         return h
-    rows, cols = m.error.shape
-    return h + m.error[(r + m.error_shift[0]) % rows, (c + m.error_shift[1]) % cols]
+    period = m.error.shape
+    return h + m.error[(r + m.error_shift[0]) % period[0], (c + m.error_shift[1]) % period[1]]
 
 
 def height_variance(m: TerrainMap):
