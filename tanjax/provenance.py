@@ -113,9 +113,10 @@ def line(path, attrs):
     num = lambda k: float(a.get(k, float("nan")))
     git = f" (git {a['git_commit']})" if a.get("git_commit") else ""
     resumed = f", resumed at track {int(a['resumed_at_track'])}" if int(a.get("resumed_at_track", 0)) else ""
+    error = f", map error sha256 {short('map_error_sha256')}" if "map_error_sha256" in a else ""
     return (
         f"{path}: tanjax {a.get('tanjax_version', '?')}{git}; jax {a.get('jax_version', '?')}, "
         f"numpy {a.get('numpy_version', '?')}; {a.get('device_count', '?')} x {a.get('device_kind', '?')}, "
-        f"{a.get('process_count', 1)} process(es); map heights sha256 {short('map_heights_sha256')}, "
+        f"{a.get('process_count', 1)} process(es); map heights sha256 {short('map_heights_sha256')}{error}, "
         f"truth sha256 {short('truth_sha256')}; wall {num('wall_s'):.1f} s, compile {num('compile_s'):.1f} s{resumed}"
     )

@@ -161,3 +161,17 @@ def test_a_per_track_field_too_large_is_one_line_naming_the_key(small_config):
     big = dataclasses.replace(c.terrain, size_km=33.0)  # 1,101 cells a side: 8 x 8 maps of it are 77 M posts
     with pytest.raises(ConfigError, match=r"small\.toml: terrain\.map_error_field_scale = 8: .*at most"):
         tanjax.simulate_truth(dataclasses.replace(c, terrain=big))
+
+
+def test_provenance_names_a_per_track_field(small_config, small_truth):
+    from tanjax import provenance
+
+    c = _per_track(small_config, map_error_sigma_m=3.0, map_error_field_scale=1)
+    per_track = terrain.navigation_map(small_truth.ground, c.terrain)
+    a = provenance.describe(per_track)
+    assert a["map_error_sha256"] == provenance.sha256(per_track.error)
+    assert a["map_heights_sha256"] == provenance.sha256(small_truth.ground.heights)  # the ground's own
+    assert f"map error sha256 {a['map_error_sha256'][:16]}" in provenance.line("f.h5", a)
+    shared = terrain.navigation_map(small_truth.ground, dataclasses.replace(c.terrain, map_error_per_track=False))
+    assert "map_error_sha256" not in provenance.describe(shared)
+    assert "map error" not in provenance.line("f.h5", provenance.describe(shared))
