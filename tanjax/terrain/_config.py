@@ -210,8 +210,8 @@ def navigation_map(ground: TerrainMap, cfg: TerrainConfig) -> TerrainMap:
         cfg.map_error_correlation_m,
         cfg.map_error_seed,
     )
-    if cfg.map_error_per_track:
-        return ground._replace(error=jnp.asarray(error), error_shift=jnp.zeros(2, jnp.int32))
+    if cfg.map_error_per_track:  # float32: 6e-8 of metres, and the tracks read it apart (docs/architecture.md)
+        return ground._replace(error=jnp.asarray(error, jnp.float32), error_shift=jnp.zeros(2, jnp.int32))
     return ground._replace(heights=jnp.asarray(heights + error))
 
 

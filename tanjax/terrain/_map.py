@@ -24,10 +24,10 @@ which keeps the O(h^3) accuracy up to the edge; a map needs >= 3 cells per axis 
 A navigation map whose error is drawn per track carries the ground's heights, one periodic
 error field E [R, C] (a whole number of map sizes per axis) and the track's cyclic shift s of
 it (`with_error_shift`): its height at post (i, j) is heights[i, j] + E[(i + s_r) mod R,
-(j + s_c) mod C]. E is synthesised by FFT on its own grid, so its covariance is circulant and
-every shift is an exact draw of the same stationary error; tracks' errors are shifts of one
-another, uncorrelated at shifts apart beyond the error's correlation length. Every sampler
-here (and `windows`) reads posts so.
+(j + s_c) mod C] (E held in float32). E is synthesised by FFT on its own grid, so its
+covariance is circulant and every shift is an exact draw of the same stationary error;
+tracks' errors are shifts of one another, uncorrelated at shifts apart beyond the error's
+correlation length. Every sampler here (and `windows`) reads posts so.
 """
 
 from typing import NamedTuple
@@ -122,7 +122,7 @@ def height_variance(m: TerrainMap):
     """The variance of the map's heights over its posts (voids skipped); with an error drawn
     per track, the ground's plus the error's (independent: zero covariance in expectation)."""
     v = jnp.nanvar(m.heights)
-    return v if m.error is None else v + jnp.var(m.error)
+    return v if m.error is None else v + jnp.var(m.error, dtype=jnp.float64)
 
 
 def windows(m: TerrainMap, size: int):
