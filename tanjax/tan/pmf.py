@@ -34,7 +34,8 @@ Measurement (`pmf_update`): a terrain sample h (baro height, lag removed, minus 
 height, as for TERCOM) against the map at every grid point; with d = h - h_map(x),
 S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2 + sigma_sf^2 var(h_map) (the
 barometer's scale factor, which the grid does not estimate: its error sf h follows the
-height, and the bias takes up only its mean; var over the map's heights) (+ the height's
+height, and the bias takes up only its mean; var over the map's heights, the ground's own
+where the map error is drawn per track: the factor scales the true height) (+ the height's
 spread over the point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change over one spacing,
 with `cell_variance`: a point stands for its whole cell, and a coarse grid over steep
 terrain misses the truth's height by up to |grad h| s / 2):
@@ -498,7 +499,7 @@ def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params:
     grid point with mass lies on the map."""
     h_map, on_map = grid_heights(state, terrain_map, params)
     d = h_meas - jnp.where(on_map, h_map, 0.0)
-    r = params.meas_var_m2 + params.scale_var * terrain.height_variance(terrain_map)  # the scale factor over the map
+    r = params.meas_var_m2 + params.scale_var * jnp.nanvar(terrain_map.heights)  # the scale factor over the heights
     r = r + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
     S = state.bias_var + r
     nu = d - state.bias_mean

@@ -108,21 +108,17 @@ def with_error_shift(m: TerrainMap, key) -> TerrainMap:
     return m._replace(error_shift=shift.astype(jnp.int32))
 
 
+def _error_index(m: TerrainMap, r, c):
+    """Where post (r, c) of the map reads the track's shifted error field."""
+    period = m.error.shape
+    return (r + m.error_shift[0]) % period[0], (c + m.error_shift[1]) % period[1]
+
+
 def _posts(m: TerrainMap, r, c):
     """The map's heights at integer posts (r, c) on the map: the heights, plus the track's
     shifted error where the error is drawn per track."""
     h = m.heights[r, c]
-    if m.error is None:
-        return h
-    period = m.error.shape
-    return h + m.error[(r + m.error_shift[0]) % period[0], (c + m.error_shift[1]) % period[1]]
-
-
-def height_variance(m: TerrainMap):
-    """The variance of the map's heights over its posts (voids skipped); with an error drawn
-    per track, the ground's plus the error's (independent: zero covariance in expectation)."""
-    v = jnp.nanvar(m.heights)
-    return v if m.error is None else v + jnp.var(m.error, dtype=jnp.float64)
+    return h if m.error is None else h + m.error[_error_index(m, r, c)]
 
 
 def windows(m: TerrainMap, size: int):
@@ -134,13 +130,11 @@ def windows(m: TerrainMap, size: int):
     if m.error is None:
         return lambda r, c: jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
     wrapped = jnp.pad(m.error, ((0, size), (0, size)), mode="wrap")
-    period = m.error.shape
     k = jnp.arange(size)
 
     def window(r, c):
         h = jax.lax.dynamic_slice(padded, (r + size, c + size), (size, size))
-        start = ((r + m.error_shift[0]) % period[0], (c + m.error_shift[1]) % period[1])
-        e = jax.lax.dynamic_slice(wrapped, start, (size, size))
+        e = jax.lax.dynamic_slice(wrapped, _error_index(m, r, c), (size, size))
         on = ((r + k >= 0) & (r + k < rows))[:, None] & ((c + k >= 0) & (c + k < cols))[None, :]
         return h + jnp.where(on, e, 0.0)
 
