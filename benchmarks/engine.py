@@ -304,7 +304,7 @@ def _spawn(args, worker, n=None):
     cmd += ["--n", str(n)] if n is not None else []
     for s in args.set:
         cmd += ["--set", s]
-    env = dict(os.environ)
+    env = dict(os.environ, TANJAX_COMPILE_CACHE="0")  # the compile column is a cold compile
     if worker == "pyins":  # one track on one core: no BLAS threads for its 15x15 matrices
         env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -327,6 +327,24 @@ def _spawn(args, worker, n=None):
     return result
 
 
+def _whole_process(args, n):
+    """`tanjax run CONFIG --tracks n` as a user runs it, twice, in a fresh compilation cache:
+    the first run compiles and fills it, the second loads from it. -> [(wall s, CPU s)]."""
+    import tempfile
+
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, TANJAX_COMPILE_CACHE=str(Path(tmp) / "cache"))
+        for i in range(2):
+            cmd = [sys.executable, "-m", "tanjax.cli", "run", str(args.config), "--tracks", str(n), "--quiet"]
+            cmd += ["--out", str(Path(tmp) / f"run{i}.h5")] + [x for s in args.set for x in ("--set", s)]
+            before, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+            subprocess.run(cmd, cwd=REPO, env=env, check=True, stdout=subprocess.DEVNULL)
+            wall, after = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+            runs.append((wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime))
+    return runs
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
@@ -342,6 +360,11 @@ def main():
     )
     ap.add_argument("--seed", type=int, default=0, help="python-ins noise seed")
     ap.add_argument("--no-pyins", action="store_true", help="skip the python-ins comparison")
+    ap.add_argument(
+        "--whole-process",
+        action="store_true",
+        help="also time `tanjax run CONFIG --tracks N` as whole processes, first and second run in a fresh cache",
+    )
     ap.add_argument("--worker", choices=("tanjax", "pyins"), help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -373,6 +396,9 @@ def main():
         r = _spawn(args, "tanjax", n)
         rows.append(r)
         print(f"  tanjax {n} tracks done: {r['t_run']:.1f} s run, {r['t_compile']:.1f} s compile", flush=True)
+    whole = {n: _whole_process(args, n) for n in sizes} if args.whole_process else {}
+    for n, runs in whole.items():
+        print(f"  tanjax run {n} tracks, whole process: " + ", ".join(f"{w:.1f} s" for w, _ in runs), flush=True)
     py = None
     if not args.no_pyins:
         py = _spawn(args, "pyins")
@@ -447,7 +473,21 @@ def main():
                 f"  tanjax/python-ins throughput per track at {r['n']:,} tracks: {ns_py / ns:,.0f}x wall clock "
                 f"(tanjax on {r['devices']} cores, python-ins on 1); {cpu_py / cpu:,.0f}x per CPU second"
             )
-    print("\ntargets (issue 8): under 1000 ns/track-step at 10,000 tracks; at least 1,000x python-ins per track")
+    for n, runs in whole.items():
+        print(
+            f"\n`tanjax run {args.config.name} --tracks {n}` as whole processes (start-up, truth, compile or cache "
+            "load, run, results file) in a fresh compilation cache: "
+            + "; ".join(
+                f"{what} {w:.1f} s wall, {c:.1f} s CPU"
+                + (f" = {py['t_run'] * n / w:,.0f}x python-ins per track" if py else "")
+                for what, (w, c) in zip(("first run", "second run"), runs)
+            )
+        )
+    print(
+        "\ntargets (issue 17): at 10,000 tracks at most 50 ns/track-step, 5 s compile, 3 GB peak RSS; "
+        "`tanjax run` of 1,000 tracks as a whole process at least 1,000x python-ins per track on its first run "
+        "and 2,000x on its second"
+    )
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ jax.config.update("jax_enable_x64", True)
 
 from tanjax import _cache  # noqa: E402
 
-compile_cache_dir = _cache.configure()  # the persistent compilation cache (see tanjax/_cache.py)
+_cache.configure()  # the persistent compilation cache, on unless TANJAX_COMPILE_CACHE=0 (tanjax/_cache.py)
+compile_cache_dir = _cache.directory  # the directory in use, None when off
 
 __version__ = "0.1.0"
 

@@ -9,6 +9,7 @@ exception is a bug and keeps its traceback.
 
 import argparse
 import contextlib
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -78,12 +79,17 @@ def cmd_run(args):
     seed = _flag(args.seed, "monte_carlo", "seed", "--seed")
     writes = _distributed(args)  # before anything starts JAX
     config = _load(args)
+    if args.no_compile_cache:
+        config = dataclasses.replace(config, monte_carlo=dataclasses.replace(config.monte_carlo, compile_cache=False))
     n = config.monte_carlo.n_tracks if n is None else n
     seed = config.monte_carlo.seed if seed is None else seed
     out = _out_path(args.out or config.output.path)
     if not Path(out).is_absolute() and args.out is None:
         out = Path.cwd() / out
-    world = tanjax.simulate_truth(config)
+    world = tanjax.simulate_truth(config)  # also switches the compilation cache as the config says
+    if args.verbose:
+        where = tanjax.compile_cache_dir()
+        print(f"compilation cache: {where if where else 'off'}", file=sys.stderr)
     engine.make_schedule(config, world.truth, world.terrain_map)  # its checks, before anything is written
     writer = (
         io.ResultsWriter(out, config, n, seed, world.terrain_map, world.truth, args.resume, keep_part=True)
@@ -199,6 +205,12 @@ def parser():
     p.add_argument("--out", help="results file (overrides output.path)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config key")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", action="store_true", help="say where compiled programs are cached")
+    p.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="compile afresh, keep nothing on disk (as monte_carlo.compile_cache = false)",
+    )
     p.add_argument(
         "--resume", action="store_true", help="continue a killed run from its part file (.OUT.part) if there is one"
     )

@@ -58,11 +58,13 @@ class AidingConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MonteCarloConfig:
-    """Track count, root seed and tracks per device per compiled chunk."""
+    """Track count, root seed, tracks per device per compiled chunk, and whether compiled
+    programs are kept on disk for the next process (`tanjax/_cache.py`)."""
 
     n_tracks: int = dataclasses.field(default=100, metadata={"min": 1, "max": 10_000_000})
     seed: int = dataclasses.field(default=0, metadata={"min": 0, "max": MAX_SEED})
     chunk_size: int = dataclasses.field(default=1000, metadata={"min": 1, "max": 1_000_000})
+    compile_cache: bool = True
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,5 +1,11 @@
-import jax
-import pytest
+import os
+
+# The suite compiles what it tests: no persistent compilation cache in this process or the
+# processes it starts (tests/test_compile_cache.py tests the cache in processes of its own).
+os.environ["TANJAX_COMPILE_CACHE"] = "0"
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -89,3 +95,17 @@ def results_file(small_config_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("cli") / "small.h5"
     assert cli.main(["run", str(small_config_path), "--out", str(out), "--quiet"]) == 0
     return out
+
+
+@pytest.fixture
+def cache_environment(tmp_path, monkeypatch):
+    """This process with no TANJAX_COMPILE_CACHE and an empty XDG cache (the setting is read
+    where `configure` is called); the suite's setting (off) back afterwards."""
+    monkeypatch.delenv("TANJAX_COMPILE_CACHE")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    yield monkeypatch
+    monkeypatch.undo()
+    from tanjax import _cache
+
+    assert _cache.configure() is None

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 
+import tanjax
 from tanjax import cli, io
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,6 +15,23 @@ def test_run_writes_a_results_file(results_file, capsys):
     back = io.read_results(results_file)
     assert back.pos_err.shape == (6, 96, 3)
     assert back.summary.n_tracks == 6
+
+
+@pytest.mark.parametrize(
+    "extra, on",
+    [([], True), (["--no-compile-cache"], False), (["--set", "monte_carlo.compile_cache=false"], False)],
+)
+def test_run_verbose_names_the_compilation_cache_and_the_flag_or_the_config_switch_it_off(
+    small_config_path, results_file, cache_environment, tmp_path, capsys, extra, on
+):
+    """With the default setting (tests/conftest.py's cache_environment): -v names the cache
+    directory in use, or says it is off. The small config's programs are compiled in this
+    process already (results_file), so these runs compile nothing."""
+    out = tmp_path / "run.h5"
+    assert cli.main(["run", str(small_config_path), "--out", str(out), "--quiet", "-v", *extra]) == 0
+    where = tmp_path / "xdg" / "tanjax" / "jax"
+    assert f"compilation cache: {where if on else 'off'}" in capsys.readouterr().err.splitlines()
+    assert tanjax.compile_cache_dir() == (where if on else None)
 
 
 def test_report_table_csv_and_figures(results_file, tmp_path, capsys):

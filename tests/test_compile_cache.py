@@ -1,43 +1,85 @@
-"""The persistent compilation cache (tanjax/_cache.py): off by default, in the XDG cache
-directory with TANJAX_COMPILE_CACHE=1, and reused there by a second process."""
+"""The persistent compilation cache (tanjax/_cache.py): on by default in the XDG cache
+directory, reused by a second process (the engine's programs on every device, the same
+results), switched off by the environment (the config and the command line: tests/test_cli.py),
+and kept under its size limit. The suite itself runs with it off (tests/conftest.py); each
+test here starts processes of its own or restores the setting."""
 
 import json
 import os
 import subprocess
 import sys
 
-# A fresh process compiles one small program and reports the cache directory in use and
-# the persistent-cache hits JAX records (its own monitoring event).
-_PROGRAM = """
-import json, jax, jax.numpy as jnp
+import h5py
+import jax
+import numpy as np
+import pytest
+
 import tanjax
-hits = []
-jax.monitoring.register_event_listener(lambda event, **kw: hits.append(event) if event.endswith("cache_hits") else None)
-jax.block_until_ready(jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((8, 8))))
-where = tanjax.compile_cache_dir
-print(json.dumps({"dir": None if where is None else str(where), "hits": len(hits)}))
+from tanjax import _cache
+
+# A fresh process runs the command line and counts JAX's persistent-cache hits and misses
+# (a miss is a program compiled and written).
+_RUN = """
+import collections, json, sys, jax
+from tanjax import cli
+events = collections.Counter()
+jax.monitoring.register_event_listener(lambda event, **kw: events.update([event.rsplit("/", 1)[-1]]))
+assert cli.main(sys.argv[1:]) == 0
+print(json.dumps({"hits": events["cache_hits"], "misses": events["cache_misses"]}))
 """
 
 
-def _run(tmp_path, **env):
-    environ = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_COMPILATION_CACHE", "TANJAX_"))}
-    # Cache every program, however fast its compile (JAX's default keeps those over 1 s).
-    environ.update(XDG_CACHE_HOME=str(tmp_path), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", **env)
-    out = subprocess.run([sys.executable, "-c", _PROGRAM], env=environ, capture_output=True, text=True, check=True)
+def _python(tmp_path, program, *args):
+    """Run `program` in a fresh process with the default setting and XDG_CACHE_HOME=tmp_path."""
+    environ = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "TANJAX_"))}
+    environ.update(XDG_CACHE_HOME=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", program, *args], env=environ, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_second_process_reuses_the_first_ones_compiled_program(tmp_path):
-    first = _run(tmp_path, TANJAX_COMPILE_CACHE="1")
-    assert first["dir"] == str(tmp_path / "tanjax" / "jax") and first["hits"] == 0
-    assert any((tmp_path / "tanjax" / "jax").iterdir())  # the program was written
-    second = _run(tmp_path, TANJAX_COMPILE_CACHE="1")
-    assert second["hits"] >= 1
+@pytest.mark.parametrize(
+    "setting, where",
+    [("0", None), ("off", None), ("False", None), ("no", None), ("1", "xdg"), ("yes", "xdg"), ("on", "xdg")]
+    + [("elsewhere", "elsewhere")],
+)
+def test_the_environment_switches_it_off_or_names_the_directory(tmp_path, cache_environment, setting, where):
+    if setting == "elsewhere":
+        setting = str(tmp_path / "elsewhere")
+    cache_environment.setenv("TANJAX_COMPILE_CACHE", setting)
+    expected = {None: None, "xdg": tmp_path / "xdg" / "tanjax" / "jax", "elsewhere": tmp_path / "elsewhere"}[where]
+    assert _cache.configure() == expected == tanjax.compile_cache_dir()
+    assert _cache.configure(enabled=False) is None  # the config's or the command line's opt-out wins
+    assert jax.config.jax_enable_compilation_cache is False
 
 
-def test_cache_is_off_by_default_and_can_be_given_a_directory(tmp_path):
-    assert _run(tmp_path) == {"dir": None, "hits": 0}
-    assert not (tmp_path / "tanjax").exists()
-    where = tmp_path / "elsewhere"
-    assert _run(tmp_path, TANJAX_COMPILE_CACHE=str(where))["dir"] == str(where)
-    assert any(where.iterdir())
+def test_on_by_default_a_second_run_loads_every_engine_program_and_gives_the_same_bits(small_config_path, tmp_path):
+    """With the default setting the programs go to the XDG cache. The engine compiles one
+    program per device (the devices' threads compile at once); the second process finds
+    every program the first one compiled or loaded (nothing compiled), and its tracks are
+    bit for bit the first run's."""
+    outs = [tmp_path / "first.h5", tmp_path / "second.h5"]
+    args = [["run", str(small_config_path), "--out", str(o), "--quiet"] for o in outs]
+    first = _python(tmp_path, _RUN, *args[0])
+    assert any((tmp_path / "tanjax" / "jax").iterdir())
+    second = _python(tmp_path, _RUN, *args[1])
+    # init and block per device (two here) and the bound, at least (tanjax keeps every
+    # program, however short its compile), each written once; the first process also loads
+    # what it wrote where it compiles a program twice
+    assert first["misses"] >= 5
+    assert second == {"hits": first["hits"] + first["misses"], "misses": 0}
+    with h5py.File(outs[0]) as a, h5py.File(outs[1]) as b:
+        for name in ("error/pos_ned_m", "sigma/pos_ned_m", "fixes/error_ne_m"):
+            np.testing.assert_array_equal(a[name][...], b[name][...])
+
+
+def test_prune_removes_the_least_recently_written_programs_down_to_the_limit(tmp_path):
+    for i, size in enumerate([300, 200, 100, 400]):  # written at times 0, 1, 2, 3
+        p = tmp_path / f"jit_f{i}-{i:04x}-cache"
+        p.write_bytes(b"x" * size)
+        os.utime(p, (i, i))
+    (tmp_path / "jit_f0-0000-atime").write_bytes(b"t" * 8)  # not a program: never counted or removed
+    assert _cache.prune(tmp_path, max_bytes=1000) == 0  # 1,000 bytes: at the limit, kept
+    assert _cache.prune(tmp_path, max_bytes=600) == 500  # the two oldest (300 + 200) go
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["jit_f0-0000-atime", "jit_f2-0002-cache", "jit_f3-0003-cache"]
+    assert _cache.prune(tmp_path / "absent") == 0

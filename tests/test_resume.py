@@ -4,7 +4,7 @@ bit, to an uninterrupted run; a part file of another config is refused in one li
 the provenance every results file carries, printed by `tanjax report`.
 
 The killed and the resumed runs are processes of their own, each compiling its own
-programs (the persistent compilation cache is off by default); the uninterrupted run they
+programs (the suite runs with the persistent compilation cache off); the uninterrupted run they
 are compared with runs in this process, through the same command-line entry point.
 """
 

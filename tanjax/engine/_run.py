@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tanjax import _cache, metrics
 from tanjax import filter as filt
-from tanjax import metrics
 from tanjax.config import Config, ConfigError
 from tanjax.engine._bound import BoundRecord, posterior_bound
 from tanjax.engine._dispatch import Programs, Progress, TrackOutput, chunks, programs
@@ -64,6 +64,7 @@ def simulate_truth(config: Config, ground=None) -> World:
     from tanjax.scenario import ScenarioError, build_truth
     from tanjax.terrain import TerrainError, navigation_map
 
+    _cache.configure(config.monte_carlo.compile_cache)
     ground = load_map(config) if ground is None else ground
     try:
         truth = build_truth(config.scenario, ground)
@@ -171,6 +172,7 @@ def run(
     n_tracks = config.monte_carlo.n_tracks if n_tracks is None else n_tracks
     seed = config.monte_carlo.seed if seed is None else seed
     world = simulate_truth(config) if world is None else world
+    _cache.configure(config.monte_carlo.compile_cache)
     progs, shared, params = compile_tracks(config, world)
     bound = posterior_bound(shared, params, progs.schedule, world.ground)
     recorder = Recorder(config, progs.schedule, bound, n_tracks, seed, writer, keep_output)
