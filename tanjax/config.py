@@ -63,7 +63,9 @@ class MonteCarloConfig:
 
     n_tracks: int = dataclasses.field(default=100, metadata={"min": 1, "max": 10_000_000})
     seed: int = dataclasses.field(default=0, metadata={"min": 0, "max": MAX_SEED})
-    chunk_size: int = dataclasses.field(default=1000, metadata={"min": 1, "max": 1_000_000})
+    # 250 tracks per device: at 10,000 tracks (benchmarks/engine.py --quick) 92-100 ns per
+    # track-step against 119 at 500 and 130 at 1,000 (the state of 250 tracks stays in cache)
+    chunk_size: int = dataclasses.field(default=250, metadata={"min": 1, "max": 1_000_000})
     compile_cache: bool = True
 
 
