@@ -21,6 +21,7 @@ from tanjax.tan import (
     TercomConfig,
     TercomParams,
     correlation_surface,
+    profile_age,
     profile_init,
     profile_push,
     profile_shift,
@@ -123,6 +124,39 @@ def test_profile_ring_buffer():
     np.testing.assert_allclose(shifted.lat - prof.lat, 1e-6, rtol=1e-9)
     np.testing.assert_allclose(shifted.lon - prof.lon, -2e-6, rtol=1e-9)
     np.testing.assert_array_equal(shifted.h_meas, prof.h_meas)
+
+
+def test_a_correction_moves_each_point_back_along_the_velocity_correction():
+    """A profile laid by an INS whose position error grew at a constant velocity error,
+    e(t_k) = e_now - tau_k dv (tau_k the point's age), corrected by that error exactly (the
+    position by -e_now, the velocity by -dv: `engine._tan._correct_profile`) lies on the truth.
+    Before, every point moved by the position correction alone, which leaves the old points
+    tau_k |dv| off (here up to 63 s x 0.8 m/s = 50 m)."""
+    from types import SimpleNamespace
+
+    from tanjax.engine._tan import _correct_profile
+
+    lat0, lon0, h, dt = 0.6, -1.7, 300.0, 1.0
+    r_m, r_n = earth.radii(lat0)
+    to_rad = np.array([1.0 / (r_m + h), 1.0 / ((r_n + h) * math.cos(lat0))])  # rad per metre N/E
+    age = (N - 1 - np.arange(N)) * dt
+    truth = np.stack([lat0 - age * 20.0 * to_rad[0], lon0 + age * 5.0 * to_rad[1]], -1)  # driving N/E
+    e_now, dv = np.array([40.0, -25.0]), np.array([0.8, -0.5])  # m, m/s
+    laid = truth + (e_now[None] - age[:, None] * dv[None]) * to_rad
+    prof = profile_init(PARAMS)
+    for k in range(N):
+        prof = profile_age(profile_push(prof, *laid[k], 0.0), dt) if k < N - 1 else profile_push(prof, *laid[k], 0.0)
+    np.testing.assert_allclose(prof.age, age)
+    v_true = np.array([-20.0, 5.0, 0.0])
+    prior = SimpleNamespace(lat=laid[-1, 0], lon=laid[-1, 1], h=h, v_ned=jnp.asarray(v_true + np.r_[dv, 0.0]))
+    corrected = SimpleNamespace(lat=truth[-1, 0], lon=truth[-1, 1], h=h, v_ned=jnp.asarray(v_true))
+    moved = _correct_profile(prof, corrected, prior)
+    # the radii are those at the last point: over the profile's 1.3 km they change by 2e-7 of
+    # themselves, so the 50 m corrections land within 1e-5 m (1e-12 rad); 1e-10 rad ~ 0.6 mm
+    np.testing.assert_allclose(np.stack([moved.lat, moved.lon], -1), truth, rtol=0, atol=1e-10)
+    position_only = profile_shift(prof, corrected.lat - prior.lat, corrected.lon - prior.lon)
+    off = (np.stack([position_only.lat, position_only.lon], -1) - truth) / to_rad
+    np.testing.assert_allclose(off, -age[:, None] * dv[None], atol=1e-3)  # what it used to leave
 
 
 def _numpy_surface(H, row, col, h_meas, w):
@@ -463,7 +497,7 @@ def test_fix_carries_its_misregistration(fit_drift):
     for v, a in ((dv, 0.0 * acc), (dv, acc)):
         err = dp[None] - age * v[None] + 0.5 * age**2 * a[None]  # INS minus truth at each point (m)
         lat, lon = geo(ROUGH, row + err[:, 0] / CELL_M, col + err[:, 1] / CELL_M)
-        prof = Profile(jnp.asarray(lat), jnp.asarray(lon), jnp.asarray(h), jnp.asarray(N, jnp.int32), jnp.asarray(0))
+        prof = Profile(*map(jnp.asarray, (lat, lon, h, age)), jnp.asarray(N, jnp.int32), jnp.asarray(0))
         fix = run(ROUGH, prof, params, P_pv[:2, :2], P_pv, dt)
         assert bool(fix.accepted)
         residual = np.asarray(earth.geodetic_to_ned_offset(fix.lat, fix.lon, 0.0, lat[-1], lon[-1], 0.0))[:2]

@@ -75,11 +75,20 @@ def _tercom_init(method, est):
     return tan.profile_init(method)
 
 
+def _correct_profile(profile, nav, prior):
+    """The stored profile moved as the filter moved the INS from `prior` to `nav`: by the
+    position correction, and back along the velocity correction by each point's age."""
+    r_m, r_n = earth.radii(nav.lat)
+    dv = nav.v_ned - prior.v_ned
+    dlat_dt, dlon_dt = dv[0] / (r_m + nav.h), dv[1] / ((r_n + nav.h) * jnp.cos(nav.lat))
+    return tan.profile_shift(profile, nav.lat - prior.lat, nav.lon - prior.lon, dlat_dt, dlon_dt)
+
+
 def _tercom_sample(method, profile, s: Sample, params):
     """Keep the stored profile consistent with the corrected INS (the epoch's aids moved it
     from the predicted one), then push the terrain sample under the vehicle."""
     est = s.estimate
-    profile = tan.profile_shift(profile, est.nav.lat - s.predicted.nav.lat, est.nav.lon - s.predicted.nav.lon)
+    profile = _correct_profile(tan.profile_age(profile, s.dt), est.nav, s.predicted.nav)
     pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, s.ground)
     return _where(s.on, pushed, profile), est
 
@@ -103,7 +112,7 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
         fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R, None, fix.H_vel[:2], H_err[:2])
         offered = fix.accepted
     est, info = filt.update_position_fix(est, fix_used, params.filter, enabled & offered)
-    profile = tan.profile_shift(profile, est.nav.lat - nav_prior.lat, est.nav.lon - nav_prior.lon)
+    profile = _correct_profile(profile, est.nav, nav_prior)
     profile, reopen = tan.monitor(profile, fix, method, enabled)
     est = filt.widen_position(est, jnp.outer(fix.offset, fix.offset), reopen)
     used = info.accepted & enabled & fix.accepted

@@ -276,12 +276,14 @@ class TercomParams(NamedTuple):
 
 class Profile(NamedTuple):
     """Ring buffer of the last N samples: INS-indicated lat, lon (rad), measured terrain
-    height (m); count = samples pushed so far (the next goes to count % N); misses = the
-    run of fixes that passed every check but the gate (`monitor`)."""
+    height (m), age (s since the sample was laid); count = samples pushed so far (the next
+    goes to count % N); misses = the run of fixes that passed every check but the gate
+    (`monitor`)."""
 
     lat: jax.Array
     lon: jax.Array
     h_meas: jax.Array
+    age: jax.Array
     count: jax.Array
     misses: jax.Array
 
@@ -338,7 +340,7 @@ class TercomFix(NamedTuple):
 def profile_init(params: TercomParams) -> Profile:
     """An empty profile of params.profile_length samples."""
     z = jnp.zeros(params.profile_length)
-    return Profile(z, z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    return Profile(z, z, z, z, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
 def profile_push(profile: Profile, lat, lon, h_meas) -> Profile:
@@ -348,13 +350,25 @@ def profile_push(profile: Profile, lat, lon, h_meas) -> Profile:
         lat=profile.lat.at[i].set(lat),
         lon=profile.lon.at[i].set(lon),
         h_meas=profile.h_meas.at[i].set(h_meas),
+        age=profile.age.at[i].set(0.0),
         count=profile.count + 1,
     )
 
 
-def profile_shift(profile: Profile, dlat, dlon) -> Profile:
-    """Move every stored point by a filter position correction (dlat, dlon rad)."""
-    return profile._replace(lat=profile.lat + dlat, lon=profile.lon + dlon)
+def profile_age(profile: Profile, dt) -> Profile:
+    """dt seconds later: every stored point is dt older."""
+    return profile._replace(age=profile.age + dt)
+
+
+def profile_shift(profile: Profile, dlat, dlon, dlat_dt=0.0, dlon_dt=0.0) -> Profile:
+    """Move every stored point by a filter correction: position (dlat, dlon rad) and, with
+    the rates (dlat_dt, dlon_dt rad/s) of its velocity correction, back along it: a point
+    laid tau seconds ago moves by (dlat - tau dlat_dt, dlon - tau dlon_dt), the correction
+    of the estimate at its time to first order (the position error there was the present
+    one less tau times the velocity error)."""
+    return profile._replace(
+        lat=profile.lat + dlat - profile.age * dlat_dt, lon=profile.lon + dlon - profile.age * dlon_dt
+    )
 
 
 def _chronological(profile: Profile):
