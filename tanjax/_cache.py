@@ -74,12 +74,11 @@ def prune(path: Path, max_bytes: int = MAX_BYTES) -> int:
         return 0
     total, removed = sum(st.st_size for _, st in entries), 0
     for entry, st in sorted(entries, key=lambda e: e[1].st_mtime):
-        size = st.st_size
         if total - removed <= max_bytes:
             break
         try:
             entry.unlink()
-            removed += size
+            removed += st.st_size
         except OSError:  # another process removed it first
             pass
     return removed

@@ -80,7 +80,7 @@ def cmd_run(args):
     writes = _distributed(args)  # before anything starts JAX
     config = _load(args)
     if args.no_compile_cache:
-        config = dataclasses.replace(config, monte_carlo=dataclasses.replace(config.monte_carlo, compile_cache=False))
+        config = config.replace(monte_carlo=dataclasses.replace(config.monte_carlo, compile_cache=False))
     n = config.monte_carlo.n_tracks if n is None else n
     seed = config.monte_carlo.seed if seed is None else seed
     out = _out_path(args.out or config.output.path)

@@ -132,14 +132,17 @@ def dcm_ecef_from_ned(lat, lon):
     )
 
 
+def ne_to_lat_lon(lat, h, d_n, d_e):
+    """A small north/east offset (m) as latitude and longitude (rad), first order; a velocity
+    (m/s) as their rates (rad/s)."""
+    r_m, r_n = radii(lat)
+    return d_n / (r_m + h), d_e / ((r_n + h) * sin_cos_lat(lat)[1])
+
+
 def ned_offset_to_geodetic(lat, lon, h, d_ned):
     """Apply a small north/east/down offset (m) to a geodetic position (first order)."""
-    r_m, r_n = radii(lat)
-    return (
-        lat + d_ned[..., 0] / (r_m + h),
-        lon + d_ned[..., 1] / ((r_n + h) * sin_cos_lat(lat)[1]),
-        h - d_ned[..., 2],
-    )
+    dlat, dlon = ne_to_lat_lon(lat, h, d_ned[..., 0], d_ned[..., 1])
+    return lat + dlat, lon + dlon, h - d_ned[..., 2]
 
 
 def geodetic_to_ned_offset(lat0, lon0, h0, lat, lon, h):

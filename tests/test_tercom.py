@@ -144,8 +144,8 @@ def test_a_correction_moves_each_point_back_along_the_velocity_correction():
     e_now, dv = np.array([40.0, -25.0]), np.array([0.8, -0.5])  # m, m/s
     laid = truth + (e_now[None] - age[:, None] * dv[None]) * to_rad
     prof = profile_init(PARAMS)
-    for k in range(N):
-        prof = profile_age(profile_push(prof, *laid[k], 0.0), dt) if k < N - 1 else profile_push(prof, *laid[k], 0.0)
+    for k in range(N):  # as the engine does: every point dt older, then the new one
+        prof = profile_push(profile_age(prof, dt), *laid[k], 0.0)
     np.testing.assert_allclose(prof.age, age)
     v_true = np.array([-20.0, 5.0, 0.0])
     prior = SimpleNamespace(lat=laid[-1, 0], lon=laid[-1, 1], h=h, v_ned=jnp.asarray(v_true + np.r_[dv, 0.0]))

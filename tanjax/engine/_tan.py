@@ -78,9 +78,8 @@ def _tercom_init(method, est):
 def _correct_profile(profile, nav, prior):
     """The stored profile moved as the filter moved the INS from `prior` to `nav`: by the
     position correction, and back along the velocity correction by each point's age."""
-    r_m, r_n = earth.radii(nav.lat)
     dv = nav.v_ned - prior.v_ned
-    dlat_dt, dlon_dt = dv[0] / (r_m + nav.h), dv[1] / ((r_n + nav.h) * jnp.cos(nav.lat))
+    dlat_dt, dlon_dt = earth.ne_to_lat_lon(nav.lat, nav.h, dv[0], dv[1])
     return tan.profile_shift(profile, nav.lat - prior.lat, nav.lon - prior.lon, dlat_dt, dlon_dt)
 
 
