@@ -21,6 +21,7 @@ from tanjax.tan import (
     TercomConfig,
     TercomParams,
     correlation_surface,
+    drift_surface,
     profile_age,
     profile_init,
     profile_push,
@@ -201,6 +202,65 @@ def test_correlation_surface_matches_numpy_reference():
         np.testing.assert_array_equal(np.asarray(on), on_ref)
         # same bilinear heights (about 500 m) in another association order: rounding only
         np.testing.assert_allclose(np.asarray(J)[on_ref], ref[k][on_ref], rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize("segments", [4, 5])
+def test_drift_surface_matches_numpy_reference(segments):
+    """The drift search: for each hypothesis q the profile's segment j (0 the newest, ceil(N /
+    segments) points each: 12 x 4, or 10 x 4 and the oldest 8) shifted by j q more, brute
+    force (`_numpy_surface` of the shifted track); the surface is the least metric over the
+    admitted hypotheses, with that hypothesis."""
+    w, dc = 5, 1
+    row, col = track(row0=2.6, col0=3.2)
+    H = np.asarray(ROUGH.heights)
+    h_meas = truth_heights(ROUGH, row + 1.4, col - 0.7) + np.random.default_rng(1).normal(0, 2, N)
+    lat, lon = geo(ROUGH, row, col)
+    segment = (N - 1 - np.arange(N)) // -(-N // segments)
+    allowed = np.ones((2 * dc + 1, 2 * dc + 1), bool)
+    allowed[0, 2] = False  # q = (-1, +1) not admitted
+    run = jax.jit(drift_surface, static_argnums=(4, 5, 6, 7))
+    for metric in ("msd_demeaned", "msd"):
+        J, on, q = map(np.asarray, run(ROUGH, lat, lon, h_meas, w, metric, dc, segments, jnp.asarray(allowed)))
+        hyps = [(a, b) for a in range(-dc, dc + 1) for b in range(-dc, dc + 1) if allowed[a + dc, b + dc]]
+        surfaces = []
+        for a, b in hyps:
+            ref, on_ref = _numpy_surface(H, row + segment * a, col + segment * b, h_meas, w)
+            surfaces.append(np.where(on_ref, ref[metric], np.inf))
+        assert not np.isfinite(surfaces[hyps.index((0, 0))]).all()  # as laid, the far shifts leave the map
+        ref = np.min(surfaces, axis=0)
+        on_ref = np.isfinite(ref)
+        np.testing.assert_array_equal(on, on_ref)
+        # sums of d and d^2 (|d| <~ 100 m) then B/n - (A/n)^2: rounding of ~1e-10 m^2
+        np.testing.assert_allclose(J[on_ref], ref[on_ref], rtol=1e-9, atol=1e-8)
+        np.testing.assert_array_equal(q[on_ref], np.asarray(hyps)[np.argmin(surfaces, axis=0)][on_ref])
+
+
+def test_drift_search_recovers_a_sheared_profile():
+    """A profile laid by an INS 3.2 / -1.6 m/s off in velocity is sheared by 5 / 2.5 cells
+    over its 47 s, beyond the Gauss-Newton drift cap (3 cells): the profile as laid
+    (drift_search_cells = 0) finds no match within 5 m of the truth; with the drift search
+    (segment offsets j q, |q| <= 1 cell, admitted by the 2 m/s velocity sigma) the fix is the
+    last point's error to 0.1 m (the drift fit absorbs dv, as in the misregistration test)."""
+    from tanjax.tan import Profile
+
+    row, col = track()
+    dt = 1.0
+    dp, dv = np.array([60.0, -45.0]), np.array([3.2, -1.6])
+    age = (N - 1 - np.arange(N))[:, None] * dt
+    err = dp[None] - age * dv[None]  # INS minus truth at each point (m)
+    lat, lon = geo(ROUGH, row + err[:, 0] / CELL_M, col + err[:, 1] / CELL_M)
+    h = truth_heights(ROUGH, row, col)
+    prof = Profile(*map(jnp.asarray, (lat, lon, h, age[:, 0])), jnp.asarray(N, jnp.int32), jnp.asarray(0))
+    P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 2.0**2, 2.0**2]))
+    run = jax.jit(tercom_fix, static_argnums=2)
+    for cells in (0, 1):
+        fix = run(ROUGH, prof, PARAMS._replace(drift_search_cells=cells), P_pv[:2, :2], P_pv, dt)
+        residual = np.asarray(earth.geodetic_to_ned_offset(fix.lat, fix.lon, 0.0, lat[-1], lon[-1], 0.0))[:2]
+        if cells:
+            assert bool(fix.accepted)
+            assert np.linalg.norm(residual - dp) < 0.1, residual - dp
+        else:
+            assert not bool(fix.accepted) or np.linalg.norm(residual - dp) > 5.0, residual - dp
 
 
 OFFSETS = [(7, -4), (-9, 3), (0, 0), (11, -11), (-5, 10)]

@@ -22,6 +22,16 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    profile lies on the map and, with `window_from_sigma`, when its N/E offset v lies in
    the k-sigma ellipse v^T P^-1 v <= k^2 of the filter's position covariance P or within
    min_window_cells of the INS position (a converged filter still searches its neighbours).
+1b. Drift search (`drift_search_cells` D > 0, given the filter's velocity covariance): a
+   profile laid while the INS velocity was off by dv is sheared, point k by Delta_k dt dv;
+   beyond a few cells the whole-cell match of the profile as laid is lost, and a false one
+   wins (Table 2 without the odometer, 100 tracks: the 35 accepted fixes more than 90 m off
+   were laid with 4.5-16 cells of shear, median 8.3, on the worse axis). The profile is cut
+   into `drift_segments` segments of L points, segment j (0 the newest) placed at s + j q
+   for every hypothesis q in [-D, D]^2 (cells per segment) whose offset lies in the
+   window_sigma_k ellipse of (L dt)^2 P_vv (`_drift_hypotheses`); each segment's sums of d
+   and d^2 over its own window W + j D are added per hypothesis (`drift_surface`: msd
+   metrics only) and each shift keeps its best hypothesis.
 2. Acceptance. best = the least metric; second = the least *local minimum* (<= its eight
    neighbours) outside the Chebyshev exclusion neighbourhood of the best, so the main lobe
    is never its own competitor; unique: (best + e) / (second + e) < uniqueness_ratio, with
@@ -30,7 +40,8 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    is not on the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
 3. Sub-cell refinement: Gauss-Newton on the continuous bilinear-map least-squares
-   criterion (demeaned when the metric is), from the best whole-cell shift s0, over the
+   criterion (demeaned when the metric is), from the best whole-cell shift s0 (and the
+   drift d0 = -q / L of its hypothesis, s0 moved to match the segments' centres), over the
    shift s and, with `fit_drift`, the profile's drift d (point k, Delta_k samples before
    the last, sits at x_k + s - Delta_k d: the INS velocity error over the profile, which
    was laid at INS positions whose error changed along it),
@@ -38,7 +49,8 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
        r_k = h_meas_k - h_map(x_k + s - Delta_k d),  g_k = grad h_map(...)  (m/m, N/E),
        G = [g_k],  D = [-Delta_k g_k],   (s, d) <- the least squares of r + D d on (G, D)
        with the prior d ~ N(0, dt^2 P_vv) of the filter's velocity error (weighted by
-       sigma_r^2), |s - s0| <= 1 cell, |d| (N - 1) <= 3 cells per axis,
+       sigma_r^2), |s - s0| <= 1 cell (2 from a drift hypothesis q != 0), |d - d0| (N - 1)
+       <= 3 cells per axis,
 
    (r, G, D centred when demeaned). A parabola through the 3-point metric is biased on a
    bilinear map: the metric is a different quadratic on each side of an exact match, so
@@ -46,10 +58,14 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
 4. Fix noise, with K [2, N] the shift's gain on the residuals (the drift eliminated by its
    Schur complement, `_normal`; K = (G^T G)^-1 G^T for the shift alone):
 
-       R = sigma_r^2 K K^T + [quantisation diag(dN^2, dE^2)/12 if not subcell]
+       R = sigma_r^2 K A K^T + [quantisation diag(dN^2, dE^2)/12 if not subcell]
            + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - 2 fit_drift - demeaned)
 
-   at the final estimate; dN, dE = the cell size in metres at the last point; with a
+   at the final estimate, A_kl = rho^|k-l| with rho the residuals' lag-1 correlation
+   (`residual_correlation`, clipped to [0, 0.95]; A = I without): a misregistered profile
+   (what the drift fit leaves: curvature of the INS error, heading) leaves smooth
+   residuals, whose sum over the profile the white form understates; dN, dE = the cell
+   size in metres at the last point; with a
    correlated map error (`map_error`, the terrain config's) plus its effect through the
    gradients, K C K^T (`_map_error_covariance`); with
    `surface_covariance` plus the spread of the whole-cell shifts under the profile's
@@ -79,6 +95,7 @@ var_h = g^T R g + map_height_sigma_m^2 (+ the map error's variance) and cov(N/E,
 gives the terrain height: the engine adds the sensor height above the ground.
 """
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -96,6 +113,7 @@ _METRIC_RESOLUTION_M = 1e-3  # metric differences below 1 mm are rounding: two e
 _REJECTED_VAR_M2 = 1e12  # R of a rejected fix: even an unmasked update would be negligible
 _MIN_CURVATURE = 1e-6  # least eigenvalue of sum g g^T against sum |g|^2: a plane's is rounding
 _MAX_SHEAR_CELLS = 3.0  # fit_drift: the drift moves the oldest point by at most this (cells per axis)
+_MAX_RHO = 0.95  # the residuals' lag-1 correlation is clipped to [0, this] (rho^|k-l| stays well conditioned)
 _UNROLL = 8  # scan unroll of the window correlation (measured best of 1, 4, 8, 16 on CPU)
 
 
@@ -166,13 +184,39 @@ class TercomConfig:
             "off: the shift alone, the drift carried as the fix's velocity sensitivity H_vel"
         },
     )
+    drift_search_cells: int = field(
+        default=1,
+        metadata={
+            "min": 0,
+            "max": 20,
+            "doc": "search the profile's drift too: the older segments shifted by j q cells (segment j, "
+            "|q| <= this per axis), within the window_sigma_k ellipse of the filter's velocity covariance; "
+            "0: the profile as laid (a drift beyond the Gauss-Newton cap of 3 cells then misplaces the match); "
+            "msd metrics only (the mad metrics search the profile as laid)",
+        },
+    )
+    drift_segments: int = field(
+        default=4,
+        metadata={
+            "min": 2,
+            "max": 64,
+            "doc": "segments of the drift search, ceil(profile_length / this) samples each (the oldest shorter)",
+        },
+    )
+    residual_correlation: bool = field(
+        default=True,
+        metadata={
+            "doc": "R from the residuals' lag-1 correlation rho along the profile (AR(1): sigma_r^2 K A K^T, "
+            "A_kl = rho^|k-l|), not white (sigma_r^2 K K^T): a misregistered profile leaves smooth residuals"
+        },
+    )
     surface_covariance: bool = field(
         default=False,
         metadata={
             "doc": "add to R the spread of the whole-cell shifts under the profile's "
             "likelihood (the correlation surface), which sees flat valleys and near-equal "
-            "minima that the local curvature does not; on, a track's last bits depend on "
-            "its batch (see _surface_covariance)"
+            "minima that the local curvature does not; off: for a registered profile it doubles R "
+            "(see _surface_covariance)"
         },
     )
     overlap_inflation: bool = field(
@@ -237,6 +281,9 @@ class TercomConfig:
             subcell=bool(self.subcell),
             fix_sigma_floor_m=float(self.fix_sigma_floor_m),
             fit_drift=bool(self.fit_drift),
+            drift_search_cells=self.drift_search_cells,
+            drift_segments=self.drift_segments,
+            residual_correlation=bool(self.residual_correlation),
             surface_covariance=bool(self.surface_covariance),
             overlap_inflation=bool(self.overlap_inflation),
             reacquire_after=int(self.reacquire_after),
@@ -265,6 +312,9 @@ class TercomParams(NamedTuple):
     subcell: bool
     fix_sigma_floor_m: float
     fit_drift: bool
+    drift_search_cells: int
+    drift_segments: int
+    residual_correlation: bool
     surface_covariance: bool
     overlap_inflation: bool
     reacquire_after: int
@@ -402,7 +452,18 @@ def correlation_surface(terrain_map: terrain.TerrainMap, lat, lon, h_meas, windo
     materialising the [N, 2W+1, 2W+1] heights or carrying two sums); demeaned metrics take
     a first pass for mean(d), which also keeps the centred sums free of cancellation.
     """
-    w = window_cells
+    mean_over_points, ok_r, ok_c = _shifted(terrain_map, lat, lon, h_meas, window_cells)
+    mu = mean_over_points(lambda d: d) if metric.endswith("_demeaned") else 0.0
+    misfit = (lambda d: jnp.abs(d - mu)) if metric.startswith("mad") else (lambda d: (d - mu) ** 2)
+    J = mean_over_points(misfit)
+    return J, ok_r[:, None] & ok_c[None, :] & jnp.isfinite(J)
+
+
+def _shifted(terrain_map, lat, lon, h_meas, w):
+    """(mean_over_points, ok_rows [2w+1], ok_cols [2w+1]): mean_over_points(f) is the mean
+    over the points of f(d), d = h_meas - h_map [2w+1, 2w+1] at every whole-cell shift, one
+    window slice per point with its fixed bilinear weights, accumulated by a scan; the whole
+    profile lies on the map at shift (i, j) where ok_rows[i] & ok_cols[j]."""
     rows, cols = terrain_map.heights.shape
     row, col = terrain.grid_coords(terrain_map, lat, lon)
     r0, fr, ok_r = _axis_cells(row, rows, w)
@@ -411,7 +472,6 @@ def correlation_surface(terrain_map: terrain.TerrainMap, lat, lon, h_meas, windo
     points = (r0, c0, fr, fc, h_meas)
 
     def diff(point):
-        """d = h_meas - h_map over the window for one point: one slice, fixed weights."""
         r, c, a, b, h = point
         patch = window(r - w, c - w)
         h_c = patch[:, :-1] + b * (patch[:, 1:] - patch[:, :-1])
@@ -423,11 +483,42 @@ def correlation_surface(terrain_map: terrain.TerrainMap, lat, lon, h_meas, windo
         )
         return total / h_meas.shape[0]
 
-    mu = mean_over_points(lambda d: d) if metric.endswith("_demeaned") else 0.0
-    misfit = (lambda d: jnp.abs(d - mu)) if metric.startswith("mad") else (lambda d: (d - mu) ** 2)
-    J = mean_over_points(misfit)
-    on_map = ok_r[:, None] & ok_c[None, :] & jnp.isfinite(J)
-    return J, on_map
+    return mean_over_points, ok_r, ok_c
+
+
+def drift_surface(terrain_map, lat, lon, h_meas, window_cells, metric, drift_cells, segments, allowed):
+    """The msd metric of every whole-cell shift s with the profile's drift searched too:
+    the profile (oldest first) in `segments` segments of L = ceil(N / segments) points (the
+    oldest shorter, and fewer segments where L divides N into fewer), segment j (0 the newest)
+    at s + j q for a drift hypothesis q (cells per segment, |q| <= drift_cells per axis);
+    each segment's sums of d and d^2 over its own window (w + j drift_cells) are added for
+    every hypothesis that `allowed` [2D+1, 2D+1] admits, and the least metric over them kept.
+
+    Returns (J, on_map, q) with J, on_map [2W+1, 2W+1] as `correlation_surface` and q
+    [2W+1, 2W+1, 2] the best hypothesis of each shift.
+    """
+    w, dc, n = window_cells, drift_cells, h_meas.shape[0]
+    size = -(-n // segments)  # ceil: the oldest segment may be shorter
+    sums, oks = [], []
+    for j in range(-(-n // size)):  # newest first
+        seg = slice(max(n - (j + 1) * size, 0), n - j * size)
+        mean_j, ok_r, ok_c = _shifted(terrain_map, lat[seg], lon[seg], h_meas[seg], w + j * dc)
+        sums.append(jnp.stack([mean_j(lambda d: d), mean_j(lambda d: d * d)]) * (seg.stop - seg.start))
+        oks.append((ok_r, ok_c))
+    m = 2 * w + 1
+    J_min, q_min = jnp.full((m, m), jnp.inf), jnp.zeros((m, m, 2), jnp.int32)
+    for qn in range(-dc, dc + 1):  # static slices: 2-3x faster than a scan over dynamic ones (measured)
+        for qe in range(-dc, dc + 1):
+            at = [(j * (dc + qn), j * (dc + qe)) for j in range(segments)]
+            total = sum(a[:, r : r + m, c : c + m] for a, (r, c) in zip(sums, at))
+            rows = functools.reduce(jnp.logical_and, [ok[0][r : r + m] for ok, (r, _) in zip(oks, at)])
+            cols = functools.reduce(jnp.logical_and, [ok[1][c : c + m] for ok, (_, c) in zip(oks, at)])
+            J = total[1] / n - ((total[0] / n) ** 2 if metric.endswith("_demeaned") else 0.0)
+            ok = rows[:, None] & cols[None, :] & allowed[qn + dc, qe + dc] & jnp.isfinite(J)
+            better = ok & (J < J_min)
+            J_min = jnp.where(better, J, J_min)
+            q_min = jnp.where(better[..., None], jnp.array([qn, qe], jnp.int32), q_min)
+    return J_min, jnp.isfinite(J_min), q_min
 
 
 def _local_minima(J):
@@ -493,10 +584,10 @@ def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
     shift s is -n (msd(s) - msd_best) / (2 sigma^2) (mad: msd ~ pi/2 mad^2 for Gaussian
     errors); its weighted covariance over the candidates is zero for a peak one cell
     sharp (the Gauss-Newton curvature then says it all) and the width of a flat valley or
-    of two near-equal minima, which the local curvature does not see. Off by default: with
-    it a track's last bits depend on the batch it runs in (measured 2e-13 m between 2 and
-    3 tracks per device; the cause was not found: not the exp, the moments' order or the
-    weights' round-off), which the engine promises they do not.
+    of two near-equal minima, which the local curvature does not see. Off by default: for a
+    registered profile its main lobe's spread is the curvature's variance again (plus up to
+    a quarter cell^2 of quantisation), so R doubles or more (NEES 0.51 against 2 in the
+    Monte Carlo test of tests/test_tercom.py).
     """
     msd = (lambda J: 0.5 * jnp.pi * J * J) if metric.startswith("mad") else (lambda J: J)
     var = jnp.maximum(msd(best) * n / (n - 1), _METRIC_RESOLUTION_M**2)
@@ -508,6 +599,33 @@ def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
     dn, de = vn - mn, ve - me
     c = jnp.stack([jnp.sum(wts * dn * dn), jnp.sum(wts * dn * de), jnp.sum(wts * de * de)]) / total
     return jnp.stack([jnp.stack([c[0], c[1]]), jnp.stack([c[1], c[2]])])
+
+
+def _drift_hypotheses(P_vv, segment_s, cell, params):
+    """The drift hypotheses [2D+1, 2D+1] that the filter's velocity covariance P_vv [2, 2]
+    admits: a velocity error dv moves segment j by j L dt dv (segment_s = L dt), so q (cells
+    per segment, times the cell size) must lie in the window_sigma_k ellipse of segment_s^2
+    P_vv; the profile as laid (q = 0) always does."""
+    dc = params.drift_search_cells
+    qs = jnp.arange(-dc, dc + 1, dtype=jnp.float64)
+    C = segment_s**2 * P_vv + jnp.diag(cell * cell) * 1e-6  # finite inverse for a zero P_vv
+    return _in_ellipse(C, qs, cell, params.window_sigma_k).at[dc, dc].set(True)
+
+
+def _in_ellipse(C, cells, cell, k):
+    """[M, M] whether the N/E offset v = (cells_i, cells_j) x cell (m) lies in the k-sigma
+    ellipse v^T C^-1 v <= k^2 of the covariance C [2, 2] (m^2); cells [M] per axis."""
+    C_inv, _ = inv2(C)
+    vn, ve = cells[:, None] * cell[0], cells[None, :] * cell[1]
+    return C_inv[0, 0] * vn * vn + 2 * C_inv[0, 1] * vn * ve + C_inv[1, 1] * ve * ve <= k**2
+
+
+def _ar1_correlation(r):
+    """A [N, N], A_kl = rho^|k - l|: the residuals' lag-1 correlation rho = sum r_k r_k+1 /
+    sum r_k^2 along the profile, clipped to [0, _MAX_RHO] (white residuals keep K K^T)."""
+    rho = jnp.clip(jnp.sum(r[1:] * r[:-1]) / jnp.maximum(jnp.sum(r * r), _METRIC_RESOLUTION_M**2), 0.0, _MAX_RHO)
+    k = jnp.arange(r.shape[0])
+    return rho ** jnp.abs(k[:, None] - k[None, :])
 
 
 def _map_error_covariance(terrain_map, lat, lon, K, cell, model):
@@ -546,16 +664,21 @@ def tercom_fix(
     ]  # m per cell, N/E
 
     # 1. correlation surface and candidates
-    J, cand = correlation_surface(terrain_map, lat, lon, h_meas, w, p.metric)
+    seg = -(-n // p.drift_segments)  # L, as drift_surface cuts the profile
+    if p.drift_search_cells and P_pv is not None and p.metric.startswith("msd"):
+        allowed = _drift_hypotheses(P_pv[2:, 2:], seg * sample_dt, cell, p)
+        J, cand, q_best = drift_surface(
+            terrain_map, lat, lon, h_meas, w, p.metric, p.drift_search_cells, p.drift_segments, allowed
+        )
+    else:
+        J, cand = correlation_surface(terrain_map, lat, lon, h_meas, w, p.metric)
+        q_best = jnp.zeros((2 * w + 1, 2 * w + 1, 2))
     on_map = cand[w, w]  # the INS-indicated profile itself lies on the map
     shifts = jnp.arange(-w, w + 1, dtype=jnp.float64)
     if p.window_from_sigma:
-        P_inv, _ = inv2(P)
-        vn, ve = shifts[:, None] * cell[0], shifts[None, :] * cell[1]
-        q = P_inv[0, 0] * vn * vn + 2 * P_inv[0, 1] * vn * ve + P_inv[1, 1] * ve * ve
         m = p.min_window_cells
         near = (jnp.abs(shifts)[:, None] <= m) & (jnp.abs(shifts)[None, :] <= m)
-        cand = cand & ((q <= p.window_sigma_k**2) | near)
+        cand = cand & (_in_ellipse(P, shifts, cell, p.window_sigma_k) | near)
     Jm = jnp.where(cand, J, jnp.inf)
 
     # 2. best, uniqueness, bracketing, roughness
@@ -583,7 +706,13 @@ def tercom_fix(
     #    P_pv is given); each pass regresses r + D d on (G, D), so it solves for d itself, not
     #    its increment, and the prior pulls d, not the step, to zero; the last pass only
     #    evaluates, so r, the geometry and the map samples below belong to the final estimate
-    s0 = jnp.stack([shifts[a], shifts[b]])
+    #    Its start: the best's drift hypothesis q as the linear drift through the segments'
+    #    centres (Delta = j L + (L - 1) / 2 at s_seg + j q): d0 = -q / L, s0 = s_seg + d0 (L - 1) / 2
+    #    (whole cells per segment: a drifted start may be a cell further off, so it reaches 2)
+    q0 = q_best[a, b].astype(jnp.float64)
+    d0 = -q0 / seg
+    s0 = jnp.stack([shifts[a], shifts[b]]) + 0.5 * (seg - 1) * d0
+    reach = jnp.where(jnp.any(q0 != 0), 2.0, 1.0)
     steps = _GAUSS_NEWTON_STEPS if p.subcell else 0
     delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
     centre = (lambda v: v - jnp.mean(v, axis=0)) if demean else (lambda v: v)
@@ -607,11 +736,12 @@ def tercom_fix(
         x = carry[0]
         r, geo, along = linearise(x)
         shift = x[:2] + geo.K @ r / cell
-        drift = geo.K_d @ r / cell  # zero without fit_drift (K_d = 0)
-        x_next = jnp.concatenate([jnp.clip(shift, s0 - 1, s0 + 1), jnp.clip(drift, -drift_cap, drift_cap)])
+        # the drift: refined about the searched one with fit_drift, else the searched one kept
+        drift = jnp.clip(geo.K_d @ r / cell, d0 - drift_cap, d0 + drift_cap) if p.fit_drift else x[2:]
+        x_next = jnp.concatenate([jnp.clip(shift, s0 - reach, s0 + reach), drift])
         return jnp.where((i < steps) & jnp.all(jnp.isfinite(x_next)), x_next, x), r, geo, along
 
-    x0 = jnp.concatenate([s0, jnp.zeros(2)])
+    x0 = jnp.concatenate([s0, d0])
     blank = jnp.zeros(n), jnp.zeros((n, 2))
     geo0 = _Normal(jnp.zeros((2, n)), jnp.zeros((2, 2)), jnp.zeros((2, 2)), jnp.zeros((2, n)))
     x, _, geo, (h_along, g_along, ok_along) = lax.fori_loop(
@@ -624,7 +754,8 @@ def tercom_fix(
     lam_min = eig_min2(geo.A_s)
     sigma_r2 = jnp.sum(r * r) / dof
     floor2 = p.fix_sigma_floor_m**2
-    R = sigma_r2 * (geo.K @ geo.K.T) + floor2 * jnp.eye(2)
+    KA = geo.K @ _ar1_correlation(r) if p.residual_correlation else geo.K
+    R = sigma_r2 * (KA @ geo.K.T) + floor2 * jnp.eye(2)
     if not p.subcell:
         R = R + jnp.diag(cell * cell) / 12.0
     if p.surface_covariance:
