@@ -509,7 +509,7 @@ def drift_surface(terrain_map, lat, lon, h_meas, window_cells, metric, drift_cel
     J_min, q_min = jnp.full((m, m), jnp.inf), jnp.zeros((m, m, 2), jnp.int32)
     for qn in range(-dc, dc + 1):  # static slices: 2-3x faster than a scan over dynamic ones (measured)
         for qe in range(-dc, dc + 1):
-            at = [(j * (dc + qn), j * (dc + qe)) for j in range(segments)]
+            at = [(j * (dc + qn), j * (dc + qe)) for j in range(len(sums))]
             total = sum(a[:, r : r + m, c : c + m] for a, (r, c) in zip(sums, at))
             rows = functools.reduce(jnp.logical_and, [ok[0][r : r + m] for ok, (r, _) in zip(oks, at)])
             cols = functools.reduce(jnp.logical_and, [ok[1][c : c + m] for ok, (_, c) in zip(oks, at)])
