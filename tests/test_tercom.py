@@ -518,6 +518,42 @@ def test_fix_noise_matches_monte_carlo():
     assert abs(np.concatenate(nees).mean() - 2.0) < 0.4
 
 
+def test_correlated_residuals_inflate_the_fix_noise():
+    """400 profiles with AR(1) barometer noise (rho 0.8, 1 m): the white R understates the
+    fix error (measured NEES 14, against 2); R from the residuals' lag-1 correlation
+    (`residual_correlation`, the default) takes it down by more than 4 standard errors of
+    the difference (measured 5.8 +- 0.4 against 14.0 +- 0.8: still overconfident, the rho
+    of the residuals left by the shift-and-drift fit is biased low, and the fit absorbs
+    the noise's low frequencies from sigma_r^2 too)."""
+    row, col = track()
+    h = truth_heights(ROUGH, row, col)
+    off, rho = (3.3, -2.6), 0.8
+    lat_t, lon_t = geo(ROUGH, row[-1], col[-1])
+    c = cell_ne(ROUGH, lat_t, lon_t, h[-1])
+    rng = np.random.default_rng(7)
+    profs = []
+    for _ in range(400 // BATCH):
+        z = rng.normal(0.0, 1.0, (BATCH, N))
+        noise = np.zeros_like(z)
+        noise[:, 0] = z[:, 0]
+        for k in range(1, N):
+            noise[:, k] = rho * noise[:, k - 1] + math.sqrt(1 - rho**2) * z[:, k]
+        profs.append(profiles(ROUGH, row, col, [off] * BATCH, h + noise))
+    mean_se = {}
+    for correlated in (False, True):
+        nees = []
+        for prof in profs:
+            fx = fix(ROUGH, prof, PARAMS._replace(residual_correlation=correlated))
+            assert fx.accepted.all()
+            e = (fx.shift - off) * c
+            nees.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(fx.R), e))
+        x = np.concatenate(nees)
+        mean_se[correlated] = (x.mean(), x.std(ddof=1) / math.sqrt(x.size))
+    (white, se_w), (corr, se_c) = mean_se[False], mean_se[True]
+    assert white > 2.0 + 4 * se_w  # the white R is overconfident under correlated noise
+    assert white - corr > 4 * math.hypot(se_w, se_c)
+
+
 def test_config():
     params = TercomConfig().params()
     assert isinstance(params, TercomParams)
