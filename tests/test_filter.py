@@ -253,6 +253,20 @@ def test_position_fix_carries_its_misregistration_rows():
     np.testing.assert_array_equal(np.asarray(filt.position_fix_model(est, fix).H), H + H_err)
 
 
+def test_widen_position_adds_to_the_horizontal_position_and_velocity_blocks():
+    """A re-opened search: C_pos on P's N/E position block, C_vel on its N/E velocity block,
+    every other entry untouched; nothing where not enabled."""
+    est = moving_estimate(2)
+    C_pos, C_vel = np.array([[4.0, 1.0], [1.0, 9.0]]), np.array([[0.25, -0.1], [-0.1, 0.5]])
+    wide = filt.widen_position(est, jnp.asarray(C_pos), jnp.asarray(C_vel), jnp.asarray(True))
+    expected = np.asarray(est.P).copy()
+    expected[:2, :2] += C_pos
+    expected[3:5, 3:5] += C_vel
+    np.testing.assert_array_equal(np.asarray(wide.P), expected)
+    same = filt.widen_position(est, jnp.asarray(C_pos), jnp.asarray(C_vel), jnp.asarray(False))
+    np.testing.assert_array_equal(np.asarray(same.P), np.asarray(est.P))
+
+
 def test_initial_errors_and_feedback_conventions():
     """init_estimate draws errors with the configured sigmas, measured exactly as the
     engine measures errors (NED offset estimate minus truth, rotation vector of

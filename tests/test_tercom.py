@@ -342,6 +342,65 @@ def test_periodic_terrain_rejected_by_uniqueness():
     assert c.interior.sum() >= 3
 
 
+def _egg_crate(texture_m=0.0):
+    """Egg-crate heights of an 8-cell period (shifts by (8, 0), (0, 8), (4, 4) reproduce it)
+    plus texture_m of a seeded 1-cell-correlated field."""
+    rr, cc = np.meshgrid(np.arange(SHAPE[0]), np.arange(SHAPE[1]), indexing="ij")
+    texture = texture_m * (smooth_field(7, corr_cells=1.0, std_m=1.0) - 500.0)
+    return make_map(600.0 + 40.0 * np.sin(2 * np.pi * rr / 8) * np.sin(2 * np.pi * cc / 8) + texture)
+
+
+def test_ambiguity_of_exact_replicas():
+    # On the egg-crate every replica shift of the truth fits exactly as well as the best, and
+    # the main lobe's other cells do not fit at all, so the likelihood's fraction beyond the
+    # best's neighbourhood is (K - 1) / K, K the replicas among the candidates: the shifts
+    # d of the window (|d| <= W per axis, P_WIDE) with d - offset = (8 i, 8 j) or (8 i + 4,
+    # 8 j + 4), counted here in NumPy; noise moves every replica's metric alike.
+    ridges = _egg_crate()
+    row, col = track()
+    h = truth_heights(ridges, row, col)
+    noise = np.random.default_rng(3).normal(0.0, 1.0, N)
+    offs = [(7, -4), (-3, 2), (7, -4), (-3, 2)]
+    fx = fix(ridges, profiles(ridges, row, col, offs, np.stack([h, h, h + noise, h + noise])))
+    d = np.arange(-W, W + 1)
+    for k, (i, j) in enumerate(offs):
+        di, dj = (d - i) % 8, (d - j) % 8
+        replicas = ((di[:, None] == 0) & (dj[None, :] == 0)) | ((di[:, None] == 4) & (dj[None, :] == 4))
+        K = replicas.sum()
+        np.testing.assert_allclose(fx.ambiguity[k], (K - 1) / K, atol=1e-9)
+    assert not fx.checks.unique.any()
+
+
+def test_ambiguity_counts_smooth_residuals_as_fewer_samples():
+    # The egg-crate with 1 m of texture: a replica differs from the truth by the texture, so
+    # its metric is ~2 m^2 worse against 1 m^2 of noise and the ratio test passes nearly every
+    # profile. With white noise the profile's N = 48 samples make a replica exp(-48 / 2)
+    # unlikely: no fix is refused as ambiguous. With AR(1) noise of the same variance and
+    # rho = 0.95 the residuals hold n (1 - rho) / (1 + rho) ~ 1.2 effective samples, a replica
+    # keeps weight exp(-0.6) and the ambiguity refuses 11 of the 32 profiles whose ratio
+    # passes (seeded; at least 4 asserted: 2.6 binomial sigma below 11 of 32).
+    m = _egg_crate(texture_m=1.0)
+    row, col = track()
+    h = truth_heights(m, row, col)
+    rng = np.random.default_rng(4)
+    white = rng.normal(0.0, 1.0, (2 * BATCH, N))
+    rho, innovations = 0.95, rng.normal(0.0, 1.0, (2 * BATCH, N))
+    smooth = np.zeros_like(innovations)
+    smooth[:, 0] = innovations[:, 0]
+    for k in range(1, N):
+        smooth[:, k] = rho * smooth[:, k - 1] + np.sqrt(1 - rho**2) * innovations[:, k]
+    refused = {}
+    for name, noise in (("white", white), ("smooth", smooth)):
+        fixes = [fix(m, profiles(m, row, col, [(3, -2)] * BATCH, h + noise[i : i + BATCH])) for i in (0, BATCH)]
+        ratio = np.concatenate([f.ratio for f in fixes])
+        ambiguity = np.concatenate([f.ambiguity for f in fixes])
+        passes_ratio = ratio < PARAMS.uniqueness_ratio
+        assert passes_ratio.sum() >= 2 * BATCH - 1  # 31 and 32 of 32 seen
+        refused[name] = (passes_ratio & (ambiguity > PARAMS.ambiguity_mass)).sum()
+    assert refused["white"] == 0
+    assert refused["smooth"] >= 4
+
+
 def test_off_map_profiles_rejected_not_crashed():
     rows, cols = SHAPE
     # (a) the INS track runs off the east edge, (b) it is 1000 cells away, (c) on the map,
@@ -587,7 +646,10 @@ def test_fix_carries_its_misregistration(fit_drift):
     acc = np.array([0.01, -0.008])  # m/s^2
     age = (N - 1 - np.arange(N))[:, None] * dt
     h = truth_heights(ROUGH, row, col)
-    params = PARAMS._replace(fit_drift=fit_drift)
+    # noiseless: without fit_drift the residuals are the misregistration alone, smooth, one
+    # effective sample to the ambiguity test (`_ambiguity`), which would refuse the fix; the
+    # sensitivities are what this test measures, so that test is off
+    params = PARAMS._replace(fit_drift=fit_drift, ambiguity_mass=1.0)
     P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 1.0, 1.0]))
     run = jax.jit(tercom_fix, static_argnums=2)
     for v, a in ((dv, 0.0 * acc), (dv, acc)):
@@ -609,6 +671,45 @@ def test_fix_carries_its_misregistration(fit_drift):
         g = np.asarray(terrain.gradient(ROUGH, fix.lat, fix.lon)[0])
         np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("fit_drift", [False, True])
+def test_fix_carries_its_scale_factor_sensitivity(fit_drift):
+    """A barometer scale-factor error ds leaves -ds A_k in the terrain samples (A the
+    altitude; the test's sensor height 0: the terrain height), so the residual INS minus fix
+    moves by H_scale ds, H_scale = K A centred (with 0.5 m of white noise, the same draw at
+    every ds). At ds = +-0.02 (twice the default sigma) the second-order terms (ds^2, the
+    map's nonlinearity, the drift fit's noise weighting) were at most 0.042 m over three
+    noise draws against moves of 0.36-0.75 m; tolerance 0.1 m, the move asserted > 0.3 m."""
+    from tanjax.tan import Profile
+
+    row, col = track()
+    dt = 1.0
+    dp = np.array([40.0, -25.0])
+    age = (N - 1 - np.arange(N))[:, None] * dt
+    h = truth_heights(ROUGH, row, col)
+    noise = np.random.default_rng(8).normal(0.0, 0.5, N)
+    P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 1.0, 1.0]))
+    run = jax.jit(tercom_fix, static_argnums=2)
+    lat, lon = geo(ROUGH, row + dp[0] / CELL_M, col + dp[1] / CELL_M)
+    params = PARAMS._replace(fit_drift=fit_drift)
+
+    def residual(ds):
+        prof = Profile(
+            *map(jnp.asarray, (lat, lon, (1.0 - ds) * h + noise, age)), jnp.asarray(N, jnp.int32), jnp.asarray(0)
+        )
+        fx = run(ROUGH, prof, params, P_pv[:2, :2], P_pv, dt, 1e-4)
+        assert bool(fx.accepted)
+        return np.asarray(earth.geodetic_to_ned_offset(fx.lat, fx.lon, 0.0, lat[-1], lon[-1], 0.0))[:2], fx
+
+    base, fx0 = residual(0.0)
+    H_scale = np.asarray(fx0.H_scale)
+    for ds in (-0.02, 0.02):
+        moved, _ = residual(ds)
+        assert np.linalg.norm(moved - base - H_scale[:2] * ds) < 0.1, (moved - base, H_scale[:2] * ds)
+    assert np.linalg.norm(H_scale[:2] * 0.02) > 0.3
+    g = np.asarray(terrain.gradient(ROUGH, fx0.lat, fx0.lon)[0])
+    np.testing.assert_allclose(H_scale[2], -H_scale[:2] @ g, rtol=1e-9, atol=1e-12)
 
 
 def test_integrity_monitor_reopens_after_gate_only_failures():

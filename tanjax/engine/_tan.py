@@ -98,22 +98,34 @@ _POS_VEL_NE = np.array([0, 1, 3, 4])
 
 def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     """The TERCOM fix of the profile, N/E or (height_fix) N/E/D, with its sensitivity to the
-    velocity error over the profile; then the integrity monitor, which re-opens the search
-    (widens the filter's N/E covariance) after a run of fixes refused by the gate alone."""
+    velocity error over the profile and to the barometer's scale factor; then the integrity
+    monitor, which re-opens the search (widens the filter's N/E position covariance by nu
+    nu^T and its velocity covariance by nu nu^T / T^2, T the profile's span) after a run of
+    fixes refused by the gate or on the window's edge."""
     ne = _POS_VEL_NE
-    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt)
+    # the barometer's scale factor: the filter's state 18 (its variance zero without
+    # baro_bias_state) or, in the 17-state form, white noise of baro_scale_sigma
+    white_scale = params.filter.baro_scale_sigma**2
+    scale_var = est.P[filt.BARO_SCALE, filt.BARO_SCALE][0, 0] + white_scale
+    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var)
     nav_prior = est.nav
     H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)  # the acceleration misregistration
+    H_err = H_err.at[:, filt.BARO_SCALE].add(fix.H_scale[:, None])
+    R_scale = white_scale * jnp.outer(fix.H_scale, fix.H_scale)
     if method.height_fix:  # N/E/D fix: the vertical channel from the map
-        fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R_ned, fix.h + params.sensor_height_m, fix.H_vel, H_err)
+        fix_used = filt.PositionFix(
+            fix.lat, fix.lon, fix.R_ned + R_scale, fix.h + params.sensor_height_m, fix.H_vel, H_err
+        )
         offered = fix.accepted & fix.height_accepted
     else:
-        fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R, None, fix.H_vel[:2], H_err[:2])
+        fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R + R_scale[:2, :2], None, fix.H_vel[:2], H_err[:2])
         offered = fix.accepted
     est, info = filt.update_position_fix(est, fix_used, params.filter, enabled & offered)
     profile = _correct_profile(profile, est.nav, nav_prior)
     profile, reopen = tan.monitor(profile, fix, method, enabled)
-    est = filt.widen_position(est, jnp.outer(fix.offset, fix.offset), reopen)
+    nu_nu = jnp.outer(fix.offset, fix.offset)
+    span_s = method.profile_length * sample_dt  # a velocity error nu / span_s moves the match by nu in one profile
+    est = filt.widen_position(est, nu_nu, nu_nu / span_s**2, reopen)
     used = info.accepted & enabled & fix.accepted
     error = _fix_error(truth, fix.lat, fix.lon)
     nis = tan.fix_nis(fix, error, nav_prior.v_ned[:2] - truth.v_ned[:2])

@@ -40,6 +40,7 @@ from tanjax.filter._measurements import (
     update_pseudoranges,
 )
 from tanjax.filter._model import (
+    BARO_SCALE,
     N_STATES,
     ProcessNoise,
     discretize,
@@ -52,6 +53,7 @@ from tanjax.filter._state import BaroEstimate, Estimate, correct_nav, feedback, 
 from tanjax.filter._update import Linearized, UpdateInfo, error_update
 
 __all__ = [
+    "BARO_SCALE",
     "MAX_GATE_ROWS",
     "BaroEstimate",
     "N_STATES",

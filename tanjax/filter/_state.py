@@ -91,6 +91,8 @@ def init_estimate(key, true_nav: NavState, params) -> Estimate:
     return Estimate(nav, jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), P0, baro)
 
 
-def widen_position(est: Estimate, C, enabled) -> Estimate:
-    """Add C [2, 2] (m^2) to the N/E position covariance where enabled (re-open a search)."""
-    return est._replace(P=est.P.at[:2, :2].add(jnp.where(enabled, C, 0.0)))
+def widen_position(est: Estimate, C_pos, C_vel, enabled) -> Estimate:
+    """Add C_pos [2, 2] (m^2) to the N/E position covariance and C_vel [2, 2] ((m/s)^2) to
+    the N/E velocity covariance where enabled (re-open a search)."""
+    P = est.P.at[:2, :2].add(jnp.where(enabled, C_pos, 0.0))
+    return est._replace(P=P.at[3:5, 3:5].add(jnp.where(enabled, C_vel, 0.0)))

@@ -36,8 +36,13 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    neighbours) outside the Chebyshev exclusion neighbourhood of the best, so the main lobe
    is never its own competitor; unique: (best + e) / (second + e) < uniqueness_ratio, with
    e = 1 mm (mad) or 1 mm^2 (msd), so two perfect matches tie at 1 and no competitor
-   gives 0. Also: the profile is full; the INS-indicated profile is on the map; the best
-   is not on the edge of the searched region (its 3x3 are candidates: the minimum is
+   gives 0; and unambiguous: at most `ambiguity_mass` of the profile's likelihood over the
+   candidates lies beyond that neighbourhood (`_ambiguity`, with the residuals' effective
+   sample size of step 4: a ratio test on the metric alone passed competitors that smooth,
+   misregistered residuals make nearly as likely as the best; on Terrain 1 with the
+   low-grade IMU the accepted fixes more than 90 m off had a median ratio of 0.54).
+   Also: the profile is full; the INS-indicated profile is on the map; the best is not on
+   the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
 3. Sub-cell refinement: Gauss-Newton on the continuous bilinear-map least-squares
    criterion (demeaned when the metric is), from the best whole-cell shift s0 (and the
@@ -67,9 +72,7 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    residuals, whose sum over the profile the white form understates; dN, dE = the cell
    size in metres at the last point; with a
    correlated map error (`map_error`, the terrain config's) plus its effect through the
-   gradients, K C K^T (`_map_error_covariance`); with
-   `surface_covariance` plus the spread of the whole-cell shifts under the profile's
-   likelihood (`_surface_covariance`: flat valleys, near-equal minima); R_single is this
+   gradients, K C K^T (`_map_error_covariance`); R_single is this
    one fix's noise, and R = R_single x profile_length / fix_interval_samples with
    `overlap_inflation`, so fixes that share samples count them once. A singular
    curvature rejects the fix: the least eigenvalue of the shift's information (centred,
@@ -83,6 +86,12 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    H_vel = -L and H_acc = L2 (the engine maps a onto the tilt and accelerometer-bias
    states, `filter.horizontal_acceleration_jacobian`), and the gate uses the covariance of
    dp_N - L dv. The drift fit absorbs dv (without its prior K (Delta g) = 0 exactly).
+4c. The barometer's scale-factor error ds (estimate minus truth) leaves -ds A_k in the
+   samples (A_k the altitude, centred when the metric is demeaned), so the shift measures
+   dp_N + k ds, k = K A: the fix carries H_scale = k (the engine puts it on the filter's
+   scale-factor state, or its sigma into R in the 17-state form) and the gate adds
+   scale_var k k^T. On Terrain 1 the filter's scale-factor sigma is ~0.1-0.15 % by the
+   fixes, |k| ~ 1 km per unit scale across the ridges: a 1-1.5 m term.
 5. Chi-square gate, done here: nu = fix - INS (N/E m), S = P + R, accepted only if
    nu^T S^-1 nu <= chi2_2(chi2_gate_prob) = -2 ln(1 - p). nu and S are returned so the
    filter may gate again with its own covariance.
@@ -159,6 +168,15 @@ class TercomConfig:
     exclusion_cells: int = field(
         default=2, metadata={"min": 1, "max": 200, "doc": "Chebyshev radius around the best with no competitor"}
     )
+    ambiguity_mass: float = field(
+        default=0.05,
+        metadata={
+            "min": 0.0,
+            "max": 1.0,
+            "doc": "accept if at most this fraction of the profile's likelihood over the candidates lies "
+            "beyond the best's exclusion neighbourhood (1: no test; see _ambiguity)",
+        },
+    )
     min_roughness_m: float = field(
         default=5.0, metadata={"min": 0.0, "max": 1e3, "doc": "minimum std of the measured profile (sigma_T)"}
     )
@@ -210,15 +228,6 @@ class TercomConfig:
             "A_kl = rho^|k-l|), not white (sigma_r^2 K K^T): a misregistered profile leaves smooth residuals"
         },
     )
-    surface_covariance: bool = field(
-        default=False,
-        metadata={
-            "doc": "add to R the spread of the whole-cell shifts under the profile's "
-            "likelihood (the correlation surface), which sees flat valleys and near-equal "
-            "minima that the local curvature does not; off: for a registered profile it doubles R "
-            "(see _surface_covariance)"
-        },
-    )
     overlap_inflation: bool = field(
         default=True,
         metadata={
@@ -233,8 +242,9 @@ class TercomConfig:
             "max": 1000,
             "doc": "integrity monitor: after this many successive fixes that pass every check "
             "but the gate or find their best match on the search window's edge, the search "
-            "re-opens (the filter's N/E covariance widened by the best match's offset nu nu^T, "
-            "which widens the window); 0: never",
+            "re-opens (the filter's N/E position covariance widened by the best match's offset nu nu^T, "
+            "which widens the window, and its velocity covariance by nu nu^T / T^2, T the profile's span); "
+            "0: never",
         },
     )
     chi2_gate_prob: float = field(
@@ -277,6 +287,7 @@ class TercomConfig:
             metric=self.metric,
             uniqueness_ratio=float(self.uniqueness_ratio),
             exclusion_cells=self.exclusion_cells,
+            ambiguity_mass=float(self.ambiguity_mass),
             min_roughness_m=float(self.min_roughness_m),
             subcell=bool(self.subcell),
             fix_sigma_floor_m=float(self.fix_sigma_floor_m),
@@ -284,7 +295,6 @@ class TercomConfig:
             drift_search_cells=self.drift_search_cells,
             drift_segments=self.drift_segments,
             residual_correlation=bool(self.residual_correlation),
-            surface_covariance=bool(self.surface_covariance),
             overlap_inflation=bool(self.overlap_inflation),
             reacquire_after=int(self.reacquire_after),
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
@@ -308,6 +318,7 @@ class TercomParams(NamedTuple):
     metric: str
     uniqueness_ratio: float
     exclusion_cells: int
+    ambiguity_mass: float
     min_roughness_m: float
     subcell: bool
     fix_sigma_floor_m: float
@@ -315,7 +326,6 @@ class TercomParams(NamedTuple):
     drift_search_cells: int
     drift_segments: int
     residual_correlation: bool
-    surface_covariance: bool
     overlap_inflation: bool
     reacquire_after: int
     chi2_gate: float
@@ -356,9 +366,12 @@ class TercomFix(NamedTuple):
     lat, lon (rad), h (m, map terrain height); R [2,2] N/E noise (m^2); R_ned [3,3] with the
     height fix (D = -h); accepted (N/E fix), height_accepted; innovation [2] = fix - INS
     (N/E m), S = P + R (P of the shift when P_pv is given), H_vel [3, 2] the residual's
-    sensitivity to the N/E velocity error (s; zero without P_pv), R_single the fix's own
+    sensitivity to the N/E velocity error (s; zero without P_pv), H_acc [3, 2] to the
+    acceleration error (s^2), H_scale [3] to the barometer's scale-factor error (m per unit
+    scale), R_single the fix's own
     noise (R before the overlap inflation), offset [2] = nu even when rejected, chi2 = nu^T S^-1 nu;
-    diagnostics: best, second (metric values; m or m^2), ratio, shift [2] (rows north,
+    diagnostics: best, second (metric values; m or m^2), ratio, ambiguity (the likelihood's
+    fraction beyond the best's neighbourhood), shift [2] (rows north,
     cols east, cells, refined), n_candidates, roughness (sigma_T, m), sigma_z (std of
     successive differences, m), checks.
     """
@@ -374,12 +387,14 @@ class TercomFix(NamedTuple):
     S: jax.Array
     H_vel: jax.Array
     H_acc: jax.Array
+    H_scale: jax.Array
     R_single: jax.Array
     offset: jax.Array
     chi2: jax.Array
     best: jax.Array
     second: jax.Array
     ratio: jax.Array
+    ambiguity: jax.Array
     shift: jax.Array
     n_candidates: jax.Array
     roughness: jax.Array
@@ -577,28 +592,24 @@ def _normal(G, D=None, D_info=0.0) -> _Normal:
     return _Normal(K, A_s_inv, A_s, C_inv @ (D.T - B.T @ K))
 
 
-def _surface_covariance(Jm, best, a, b, shifts, cell, n, metric):
-    """Spread [2, 2] (m^2) of the whole-cell shifts under the profile's likelihood.
+def _ambiguity(Jm, best, far, n, metric):
+    """The fraction of the profile's likelihood over the candidates Jm that lies `far`
+    from the best (beyond its exclusion neighbourhood).
 
-    With white residuals of variance sigma^2 = msd_best n / (n - 1) the log-likelihood of
-    shift s is -n (msd(s) - msd_best) / (2 sigma^2) (mad: msd ~ pi/2 mad^2 for Gaussian
-    errors); its weighted covariance over the candidates is zero for a peak one cell
-    sharp (the Gauss-Newton curvature then says it all) and the width of a flat valley or
-    of two near-equal minima, which the local curvature does not see. Off by default: for a
-    registered profile its main lobe's spread is the curvature's variance again (plus up to
-    a quarter cell^2 of quantisation), so R doubles or more (NEES 0.51 against 2 in the
-    Monte Carlo test of tests/test_tercom.py).
+    With residuals of variance sigma^2 = msd_best and n effectively independent samples
+    the log-likelihood of shift s is -n (msd(s) - msd_best) / (2 sigma^2) (mad: msd ~ pi/2
+    mad^2 for Gaussian errors); the main lobe's cells are the best's own (their spread is
+    the sub-cell misregistration, which the curvature R describes), the rest is the weight
+    of competing minima and of a valley wider than the main lobe. sigma^2 is the whole-cell
+    best's (its quantisation included: broader weights than the refined residuals' variance)
+    and n the refined residuals' AR(1) effective size n (1 - rho) / (1 + rho); residuals that
+    are a smooth error alone, without white noise (a noiseless misregistered profile in a
+    test), count as about one sample, and the fix as ambiguous.
     """
     msd = (lambda J: 0.5 * jnp.pi * J * J) if metric.startswith("mad") else (lambda J: J)
-    var = jnp.maximum(msd(best) * n / (n - 1), _METRIC_RESOLUTION_M**2)
+    var = jnp.maximum(msd(best), _METRIC_RESOLUTION_M**2)
     wts = jnp.exp(-n * (msd(Jm) - msd(best)) / (2.0 * var))  # 0 where Jm = inf
-    vn = ((shifts - shifts[a]) * cell[0])[:, None]  # rows north
-    ve = ((shifts - shifts[b]) * cell[1])[None, :]  # columns east
-    total = jnp.sum(wts)
-    mn, me = jnp.sum(wts * vn) / total, jnp.sum(wts * ve) / total
-    dn, de = vn - mn, ve - me
-    c = jnp.stack([jnp.sum(wts * dn * dn), jnp.sum(wts * dn * de), jnp.sum(wts * de * de)]) / total
-    return jnp.stack([jnp.stack([c[0], c[1]]), jnp.stack([c[1], c[2]])])
+    return jnp.sum(jnp.where(far, wts, 0.0)) / jnp.sum(wts)
 
 
 def _drift_hypotheses(P_vv, segment_s, cell, params):
@@ -620,11 +631,15 @@ def _in_ellipse(C, cells, cell, k):
     return C_inv[0, 0] * vn * vn + 2 * C_inv[0, 1] * vn * ve + C_inv[1, 1] * ve * ve <= k**2
 
 
-def _ar1_correlation(r):
-    """A [N, N], A_kl = rho^|k - l|: the residuals' lag-1 correlation rho = sum r_k r_k+1 /
-    sum r_k^2 along the profile, clipped to [0, _MAX_RHO] (white residuals keep K K^T)."""
-    rho = jnp.clip(jnp.sum(r[1:] * r[:-1]) / jnp.maximum(jnp.sum(r * r), _METRIC_RESOLUTION_M**2), 0.0, _MAX_RHO)
-    k = jnp.arange(r.shape[0])
+def _lag1(r):
+    """The residuals' lag-1 correlation rho = sum r_k r_k+1 / sum r_k^2 along the profile,
+    clipped to [0, _MAX_RHO]."""
+    return jnp.clip(jnp.sum(r[1:] * r[:-1]) / jnp.maximum(jnp.sum(r * r), _METRIC_RESOLUTION_M**2), 0.0, _MAX_RHO)
+
+
+def _ar1_correlation(rho, n):
+    """A [n, n], A_kl = rho^|k - l| (rho = 0, white residuals, keeps K K^T)."""
+    k = jnp.arange(n)
     return rho ** jnp.abs(k[:, None] - k[None, :])
 
 
@@ -643,7 +658,13 @@ def _map_error_covariance(terrain_map, lat, lon, K, cell, model):
 
 
 def tercom_fix(
-    terrain_map: terrain.TerrainMap, profile: Profile, params: TercomParams, sigma_ne_m, P_pv=None, sample_dt=0.0
+    terrain_map: terrain.TerrainMap,
+    profile: Profile,
+    params: TercomParams,
+    sigma_ne_m,
+    P_pv=None,
+    sample_dt=0.0,
+    scale_var=0.0,
 ) -> TercomFix:
     """Correlate the profile with the map and return a fix of its last point (see module doc).
 
@@ -652,6 +673,9 @@ def tercom_fix(
     P_pv: optionally the filter's covariance [4, 4] of (position N/E, velocity N/E) and
     sample_dt the time between profile samples (s): the fix then carries its sensitivity
     to the velocity error (`H_vel`, step 4b of the module doc) and gates with it.
+    scale_var: the variance of the barometer's scale-factor error (-^2) left in the
+    profile's heights; the fix carries its sensitivity to it (`H_scale`, step 4c) and gates
+    with it.
     """
     p = params
     w, n = p.window_cells, p.profile_length
@@ -754,12 +778,11 @@ def tercom_fix(
     lam_min = eig_min2(geo.A_s)
     sigma_r2 = jnp.sum(r * r) / dof
     floor2 = p.fix_sigma_floor_m**2
-    KA = geo.K @ _ar1_correlation(r) if p.residual_correlation else geo.K
-    R = sigma_r2 * (KA @ geo.K.T) + floor2 * jnp.eye(2)
+    rho = _lag1(r)
+    R = sigma_r2 * (geo.K @ _ar1_correlation(rho if p.residual_correlation else 0.0, n) @ geo.K.T)
+    R = R + floor2 * jnp.eye(2)
     if not p.subcell:
         R = R + jnp.diag(cell * cell) / 12.0
-    if p.surface_covariance:
-        R = R + _surface_covariance(Jm, best, a, b, shifts, cell, n, p.metric)
     if p.map_error.correlated_sigma_m > 0:
         R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
     R_single = R  # one fix's own noise (its NIS); the filter's R counts reused samples once
@@ -776,6 +799,14 @@ def tercom_fix(
     if P_pv is not None:
         M = jnp.concatenate([jnp.eye(2), -L], axis=1)
         P = M @ P_pv @ M.T
+    # 4c. the barometer's scale-factor error ds leaves -ds A_k in the heights (A the sample
+    #     altitudes, centred with the metric's demeaning), so the shift measures dp + k ds
+    k_scale = geo.K @ centre(h_meas)
+    k_scale = jnp.where(jnp.isfinite(k_scale), k_scale, 0.0)
+    P = P + scale_var * jnp.outer(k_scale, k_scale)
+
+    # step 2's ambiguity: the final residuals' AR(1) effective sample size n (1 - rho) / (1 + rho)
+    ambiguity = _ambiguity(Jm, best, far, n * (1.0 - rho) / (1.0 + rho), p.metric)
 
     # 5. chi-square gate
     nu = s * cell
@@ -787,7 +818,7 @@ def tercom_fix(
         profile.count >= n,
         on_map,
         interior,
-        ratio < p.uniqueness_ratio,
+        (ratio < p.uniqueness_ratio) & (ambiguity <= p.ambiguity_mass),
         roughness >= p.min_roughness_m,
         conditioned,
         in_gate,
@@ -810,6 +841,8 @@ def tercom_fix(
     H_vel = jnp.concatenate([-L, (g_f @ L)[None]])
     L2 = jnp.where(accepted, L2, 0.0)
     H_acc = jnp.concatenate([L2, -(g_f @ L2)[None]])
+    k_scale = jnp.where(accepted, k_scale, 0.0)
+    H_scale = jnp.concatenate([k_scale, -(g_f @ k_scale)[None]])
     return TercomFix(
         lat=lat_f,
         lon=lon_f,
@@ -822,12 +855,14 @@ def tercom_fix(
         S=P + R,
         H_vel=H_vel,
         H_acc=H_acc,
+        H_scale=H_scale,
         R_single=jnp.where(accepted, R_single, _REJECTED_VAR_M2 * jnp.eye(2)),
         offset=nu,
         chi2=chi2,
         best=best,
         second=second,
         ratio=ratio,
+        ambiguity=ambiguity,
         shift=s,
         n_candidates=jnp.sum(cand),
         roughness=roughness,
@@ -846,7 +881,9 @@ def monitor(profile: Profile, fix: TercomFix, params: TercomParams, attempted):
     low-grade IMU 304 of 463 refusals, on the diverged tracks). After `reacquire_after`
     such refusals in a row `reopen` says to widen the filter's N/E covariance (by nu nu^T,
     nu = `fix.offset`, the best match's offset), so the window and the gate reach the
-    match. An accepted fix ends the run.
+    match, and its N/E velocity covariance by nu nu^T / T^2 (T the profile's span: the
+    velocity error that lost the lock, which a position widening alone leaves
+    overconfident; the engine does both). An accepted fix ends the run.
     """
     c = fix.checks
     informative = attempted & c.full & c.on_map & c.rough
