@@ -351,11 +351,13 @@ def _egg_crate(texture_m=0.0):
 
 
 def test_ambiguity_of_exact_replicas():
-    # On the egg-crate every replica shift of the truth fits exactly as well as the best, and
-    # the main lobe's other cells do not fit at all, so the likelihood's fraction beyond the
-    # best's neighbourhood is (K - 1) / K, K the replicas among the candidates: the shifts
-    # d of the window (|d| <= W per axis, P_WIDE) with d - offset = (8 i, 8 j) or (8 i + 4,
-    # 8 j + 4), counted here in NumPy; noise moves every replica's metric alike.
+    # On the egg-crate every replica shift of the truth fits exactly as well as the best (the
+    # same residuals, noise or not), so each of the _RIVALS least far local minima weighs 1
+    # and the rivals' fraction is R / (R + 1), R = min(_RIVALS, K - 1), K the replicas among
+    # the candidates: the window's shifts d (|d| <= W per axis, P_WIDE) with d - offset = (8
+    # i, 8 j) or (8 i + 4, 8 j + 4), counted here in NumPy.
+    from tanjax.tan.tercom import _RIVALS
+
     ridges = _egg_crate()
     row, col = track()
     h = truth_heights(ridges, row, col)
@@ -365,20 +367,40 @@ def test_ambiguity_of_exact_replicas():
     d = np.arange(-W, W + 1)
     for k, (i, j) in enumerate(offs):
         di, dj = (d - i) % 8, (d - j) % 8
-        replicas = ((di[:, None] == 0) & (dj[None, :] == 0)) | ((di[:, None] == 4) & (dj[None, :] == 4))
-        K = replicas.sum()
-        np.testing.assert_allclose(fx.ambiguity[k], (K - 1) / K, atol=1e-9)
+        K = (((di[:, None] == 0) & (dj[None, :] == 0)) | ((di[:, None] == 4) & (dj[None, :] == 4))).sum()
+        R = min(_RIVALS, K - 1)
+        np.testing.assert_allclose(fx.ambiguity[k], R / (R + 1), atol=1e-9)
     assert not fx.checks.unique.any()
 
 
-def test_ambiguity_counts_smooth_residuals_as_fewer_samples():
-    # The egg-crate with 1 m of texture: a replica differs from the truth by the texture, so
-    # its metric is ~2 m^2 worse against 1 m^2 of noise and the ratio test passes nearly every
-    # profile. With white noise the profile's N = 48 samples make a replica exp(-48 / 2)
-    # unlikely: no fix is refused as ambiguous. With AR(1) noise of the same variance and
-    # rho = 0.95 the residuals hold n (1 - rho) / (1 + rho) ~ 1.2 effective samples, a replica
-    # keeps weight exp(-0.6) and the ambiguity refuses 11 of the 32 profiles whose ratio
-    # passes (seeded; at least 4 asserted: 2.6 binomial sigma below 11 of 32).
+def test_ambiguity_is_the_ar1_likelihood_of_the_rivals():
+    # Against NumPy's AR(1) Gaussian likelihood with the full correlation matrix A_kl =
+    # rho^|k-l|: a rival's weight is exp(-(d_r^T A^-1 d_r - d_b^T A^-1 d_b) / (2 sigma^2)),
+    # sigma^2 the best's mean square, and the ambiguity sum w / (1 + sum w); the rivals not
+    # marked count nothing. Round-off only (the whitened energy is d^T A^-1 d (1 - rho^2)).
+    from tanjax.tan.tercom import _ambiguity
+
+    rng = np.random.default_rng(11)
+    k = np.arange(N)
+    for rho in (0.0, 0.6, 0.95):
+        d_best = rng.normal(0.0, 1.0, N)
+        d_rivals = d_best + rng.normal(0.0, 0.3, (5, N)) * np.linspace(0.5, 1.5, 5)[:, None]
+        marked = np.array([True, True, False, True, True])
+        A_inv = np.linalg.inv(rho ** np.abs(k[:, None] - k[None, :]))
+        var = np.mean(d_best**2)
+        quad = np.einsum("mk,kl,ml->m", d_rivals, A_inv, d_rivals) - d_best @ A_inv @ d_best
+        w = np.exp(-quad / (2 * var)) * marked
+        got = _ambiguity(jnp.asarray(d_best), jnp.asarray(d_rivals), jnp.asarray(marked), rho)
+        np.testing.assert_allclose(float(got), w.sum() / (1 + w.sum()), rtol=1e-9)
+
+
+def test_smooth_residuals_do_not_hide_a_rough_rival():
+    # The egg-crate with 1 m of 1-cell-correlated texture: a replica differs from the truth by
+    # the texture, rough along the profile. Under white noise its N = 48 samples make it
+    # exp(-48 / 2) unlikely; under AR(1) noise of the same variance and rho = 0.95 the
+    # whitening keeps the texture's differences (an effective-sample count n (1 - rho) / (1 +
+    # rho) ~ 1.2 would not: it refused 11 of these 32), so with either noise no fix whose
+    # ratio passes is refused as ambiguous, and every accepted fix is the truth's shift.
     m = _egg_crate(texture_m=1.0)
     row, col = track()
     h = truth_heights(m, row, col)
@@ -389,16 +411,16 @@ def test_ambiguity_counts_smooth_residuals_as_fewer_samples():
     smooth[:, 0] = innovations[:, 0]
     for k in range(1, N):
         smooth[:, k] = rho * smooth[:, k - 1] + np.sqrt(1 - rho**2) * innovations[:, k]
-    refused = {}
-    for name, noise in (("white", white), ("smooth", smooth)):
+    for noise in (white, smooth):
         fixes = [fix(m, profiles(m, row, col, [(3, -2)] * BATCH, h + noise[i : i + BATCH])) for i in (0, BATCH)]
         ratio = np.concatenate([f.ratio for f in fixes])
         ambiguity = np.concatenate([f.ambiguity for f in fixes])
+        accepted = np.concatenate([f.accepted for f in fixes])
+        shift = np.concatenate([f.shift for f in fixes])
         passes_ratio = ratio < PARAMS.uniqueness_ratio
         assert passes_ratio.sum() >= 2 * BATCH - 1  # 31 and 32 of 32 seen
-        refused[name] = (passes_ratio & (ambiguity > PARAMS.ambiguity_mass)).sum()
-    assert refused["white"] == 0
-    assert refused["smooth"] >= 4
+        assert not (passes_ratio & (ambiguity > PARAMS.ambiguity_mass)).any()
+        assert np.abs(shift[accepted] - np.array([3.0, -2.0])).max() < 0.5
 
 
 def test_off_map_profiles_rejected_not_crashed():
@@ -646,10 +668,7 @@ def test_fix_carries_its_misregistration(fit_drift):
     acc = np.array([0.01, -0.008])  # m/s^2
     age = (N - 1 - np.arange(N))[:, None] * dt
     h = truth_heights(ROUGH, row, col)
-    # noiseless: without fit_drift the residuals are the misregistration alone, smooth, one
-    # effective sample to the ambiguity test (`_ambiguity`), which would refuse the fix; the
-    # sensitivities are what this test measures, so that test is off
-    params = PARAMS._replace(fit_drift=fit_drift, ambiguity_mass=1.0)
+    params = PARAMS._replace(fit_drift=fit_drift)
     P_pv = jnp.asarray(np.diag([300.0**2, 300.0**2, 1.0, 1.0]))
     run = jax.jit(tercom_fix, static_argnums=2)
     for v, a in ((dv, 0.0 * acc), (dv, acc)):

@@ -36,11 +36,11 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    neighbours) outside the Chebyshev exclusion neighbourhood of the best, so the main lobe
    is never its own competitor; unique: (best + e) / (second + e) < uniqueness_ratio, with
    e = 1 mm (mad) or 1 mm^2 (msd), so two perfect matches tie at 1 and no competitor
-   gives 0; and unambiguous: at most `ambiguity_mass` of the profile's likelihood over the
-   candidates lies beyond that neighbourhood (`_ambiguity`, with the residuals' effective
-   sample size of step 4: a ratio test on the metric alone passed competitors that smooth,
-   misregistered residuals make nearly as likely as the best; on Terrain 1 with the
-   low-grade IMU the accepted fixes more than 90 m off had a median ratio of 0.54).
+   gives 0; and unambiguous: the 8 least local minima beyond that neighbourhood (the
+   rivals) hold at most `ambiguity_mass` of the likelihood they share with the best, each
+   laid with its drift hypothesis and weighed by its residuals' AR(1)-whitened energy
+   under step 4's lag-1 correlation (`_ambiguity`; Table 2 without the odometer, 100
+   tracks: mean (e/sigma)^2 N 11.35 without the test, a false fix in one track, 0.76 with).
    Also: the profile is full; the INS-indicated profile is on the map; the best is not on
    the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
@@ -122,6 +122,7 @@ _METRIC_RESOLUTION_M = 1e-3  # metric differences below 1 mm are rounding: two e
 _REJECTED_VAR_M2 = 1e12  # R of a rejected fix: even an unmasked update would be negligible
 _MIN_CURVATURE = 1e-6  # least eigenvalue of sum g g^T against sum |g|^2: a plane's is rounding
 _MAX_SHEAR_CELLS = 3.0  # fit_drift: the drift moves the oldest point by at most this (cells per axis)
+_RIVALS = 8  # the local minima beyond the best's neighbourhood whose likelihood the ambiguity weighs
 _MAX_RHO = 0.95  # the residuals' lag-1 correlation is clipped to [0, this] (rho^|k-l| stays well conditioned)
 _UNROLL = 8  # scan unroll of the window correlation (measured best of 1, 4, 8, 16 on CPU)
 
@@ -173,8 +174,9 @@ class TercomConfig:
         metadata={
             "min": 0.0,
             "max": 1.0,
-            "doc": "accept if at most this fraction of the profile's likelihood over the candidates lies "
-            "beyond the best's exclusion neighbourhood (1: no test; see _ambiguity)",
+            "doc": "accept if the 8 least local minima beyond the best's exclusion neighbourhood hold at most "
+            "this fraction of the likelihood they share with the best, under the residuals' AR(1) correlation "
+            "(1: no test; see _ambiguity)",
         },
     )
     min_roughness_m: float = field(
@@ -370,8 +372,8 @@ class TercomFix(NamedTuple):
     acceleration error (s^2), H_scale [3] to the barometer's scale-factor error (m per unit
     scale), R_single the fix's own
     noise (R before the overlap inflation), offset [2] = nu even when rejected, chi2 = nu^T S^-1 nu;
-    diagnostics: best, second (metric values; m or m^2), ratio, ambiguity (the likelihood's
-    fraction beyond the best's neighbourhood), shift [2] (rows north,
+    diagnostics: best, second (metric values; m or m^2), ratio, ambiguity (the rivals'
+    fraction of the likelihood), shift [2] (rows north,
     cols east, cells, refined), n_candidates, roughness (sigma_T, m), sigma_z (std of
     successive differences, m), checks.
     """
@@ -592,24 +594,28 @@ def _normal(G, D=None, D_info=0.0) -> _Normal:
     return _Normal(K, A_s_inv, A_s, C_inv @ (D.T - B.T @ K))
 
 
-def _ambiguity(Jm, best, far, n, metric):
-    """The fraction of the profile's likelihood over the candidates Jm that lies `far`
-    from the best (beyond its exclusion neighbourhood).
+def _ar1_energy(d, rho):
+    """The AR(1)-whitened energy of residuals d [..., N]: (1 - rho^2) d_0^2 + sum_k>0
+    (d_k - rho d_k-1)^2, so -energy / (2 (1 - rho^2) sigma^2) is their log-likelihood for
+    residuals of variance sigma^2 and lag-1 correlation rho (rho = 0: sum d^2)."""
+    innovations = d[..., 1:] - rho * d[..., :-1]
+    return (1.0 - rho * rho) * d[..., 0] ** 2 + jnp.sum(innovations * innovations, axis=-1)
 
-    With residuals of variance sigma^2 = msd_best and n effectively independent samples
-    the log-likelihood of shift s is -n (msd(s) - msd_best) / (2 sigma^2) (mad: msd ~ pi/2
-    mad^2 for Gaussian errors); the main lobe's cells are the best's own (their spread is
-    the sub-cell misregistration, which the curvature R describes), the rest is the weight
-    of competing minima and of a valley wider than the main lobe. sigma^2 is the whole-cell
-    best's (its quantisation included: broader weights than the refined residuals' variance)
-    and n the refined residuals' AR(1) effective size n (1 - rho) / (1 + rho); residuals that
-    are a smooth error alone, without white noise (a noiseless misregistered profile in a
-    test), count as about one sample, and the fix as ambiguous.
+
+def _ambiguity(d_best, d_rivals, rivals, rho):
+    """The fraction of the profile's likelihood held by its rivals: the residuals d_best
+    [N] at the best whole-cell shift and d_rivals [M, N] at the M least local minima beyond
+    its exclusion neighbourhood (`rivals` [M] marks the real ones), under AR(1) residuals of
+    the best's variance sigma^2 and lag-1 correlation rho: w_m = exp(-(E_m - E_best) / (2
+    (1 - rho^2) sigma^2)), E the whitened energy (`_ar1_energy`), and the fraction sum w /
+    (1 + sum w). Whitening keeps a rival's rough differences from the best (which smooth
+    residuals do not hide) and counts its smooth ones as fewer samples.
     """
-    msd = (lambda J: 0.5 * jnp.pi * J * J) if metric.startswith("mad") else (lambda J: J)
-    var = jnp.maximum(msd(best), _METRIC_RESOLUTION_M**2)
-    wts = jnp.exp(-n * (msd(Jm) - msd(best)) / (2.0 * var))  # 0 where Jm = inf
-    return jnp.sum(jnp.where(far, wts, 0.0)) / jnp.sum(wts)
+    n = d_best.shape[0]
+    var = jnp.maximum(jnp.sum(d_best * d_best) / n, _METRIC_RESOLUTION_M**2) * (1.0 - rho * rho)
+    gap = (_ar1_energy(d_rivals, rho) - _ar1_energy(d_best, rho)) / (2.0 * var)
+    w = jnp.where(rivals, jnp.exp(-jnp.maximum(gap, -50.0)), 0.0)
+    return jnp.sum(w) / (1.0 + jnp.sum(w))
 
 
 def _drift_hypotheses(P_vv, segment_s, cell, params):
@@ -805,8 +811,21 @@ def tercom_fix(
     k_scale = jnp.where(jnp.isfinite(k_scale), k_scale, 0.0)
     P = P + scale_var * jnp.outer(k_scale, k_scale)
 
-    # step 2's ambiguity: the final residuals' AR(1) effective sample size n (1 - rho) / (1 + rho)
-    ambiguity = _ambiguity(Jm, best, far, n * (1.0 - rho) / (1.0 + rho), p.metric)
+    # step 2's ambiguity: the best's and the _RIVALS least far local minima's residuals, each
+    #    shift with its drift hypothesis as Gauss-Newton's start lays it, under the final
+    #    residuals' AR(1) correlation
+    far_minima = jnp.where(_local_minima(Jm) & far, Jm, jnp.inf).ravel()
+    neg, idx = lax.top_k(-far_minima, min(_RIVALS, far_minima.shape[0]))
+    cells = jnp.stack([jnp.append(idx // (2 * w + 1), a), jnp.append(idx % (2 * w + 1), b)], -1)
+
+    def laid(cell_ij):
+        d_q = -q_best[cell_ij[0], cell_ij[1]].astype(jnp.float64) / seg
+        x = jnp.stack([shifts[cell_ij[0]], shifts[cell_ij[1]]]) + 0.5 * (seg - 1) * d_q - delta[:, None] * d_q
+        h, _ = terrain.height(terrain_map, lat + x[:, 0] * terrain_map.dlat, lon + x[:, 1] * terrain_map.dlon)
+        return centre(h_meas - h)
+
+    d_laid = jax.vmap(laid)(cells)
+    ambiguity = _ambiguity(d_laid[-1], d_laid[:-1], jnp.isfinite(neg), rho)
 
     # 5. chi-square gate
     nu = s * cell
