@@ -40,6 +40,7 @@ def main():
     ap.add_argument("--steps", type=int, default=10, help="steps per timed call")
     a = ap.parse_args()
     m = rough_map()
+    height_var = jnp.nanvar(m.heights)  # once, as the engine's Params.terrain_height_var
     rng = np.random.default_rng(1)
     lat = m.lat0 + (200.0 + rng.uniform(-50, 50, a.tracks)) * m.dlat
     lon = m.lon0 + (200.0 + rng.uniform(-50, 50, a.tracks)) * m.dlon
@@ -61,9 +62,11 @@ def main():
             return jax.jit(run, static_argnums=2)
 
         pred = looped(lambda s, z, p: pmf_predict(s, 1e-6, 1e-6, Q, 1.0, p))
-        upd = looped(lambda s, z, p: pmf_update(s, m, z, p))
+        upd = looped(lambda s, z, p: pmf_update(s, m, z, p, height_var))
         reg = looped(lambda s, z, p: pmf_regrid(s, p))
-        full = looped(lambda s, z, p: pmf_regrid(pmf_update(pmf_predict(s, 1e-6, 1e-6, Q, 1.0, p), m, z, p), p))
+        full = looped(
+            lambda s, z, p: pmf_regrid(pmf_update(pmf_predict(s, 1e-6, 1e-6, Q, 1.0, p), m, z, p, height_var), p)
+        )
         per = 1e9 / (a.tracks * n * n * a.steps)
         row = [
             timed(pred, states, h, params, repeats=a.repeats),

@@ -127,7 +127,7 @@ def test_against_numpy_bayes_grid(cell_variance):
         t_lat, t_lon = offset_geodetic(c_lat, c_lon, *truth)
         h_true = np_bilinear(np.asarray(ROUGH.heights), (t_lat - LAT0) / ROUGH.dlat, (t_lon - LON0) / ROUGH.dlon)
         h = h_true + 20.0 + SIGMA_M * rng.standard_normal()
-        state = _update(state, ROUGH, h, params=p)
+        state = _update(state, ROUGH, h, params=p, height_var=jnp.nanvar(ROUGH.heights))
         g_lat, g_lon = offset_geodetic(c_lat, c_lon, o_n[:, None], o_e[None, :])
         rows, cols = (g_lat - LAT0) / float(ROUGH.dlat), (g_lon - LON0) / float(ROUGH.dlon)
         h_grid = np_bilinear(np.asarray(ROUGH.heights), np.broadcast_to(rows, (32, 32)), cols)
@@ -206,7 +206,9 @@ def test_flat_terrain_follows_the_prior():
     state = _init(*at_cell(64.0, 64.0), P0, params=p)
     for _ in range(60):
         state = _predict(state, 0.0, 1e-7, Q, 1.0, params=p)
-        state = _update(state, flat, 520.0 + SIGMA_M * rng.standard_normal(), params=p)
+        state = _update(
+            state, flat, 520.0 + SIGMA_M * rng.standard_normal(), params=p, height_var=jnp.nanvar(flat.heights)
+        )
         state = _regrid(state, params=p)
     mom = pmf_moments(state)
     expected = P0 + 60 * Q
@@ -255,7 +257,9 @@ def test_periodic_ridges_keep_modes_until_a_feature():
         state = _predict(state, lat1 - float(state.lat), lon1 - float(state.lon), np.zeros((2, 2)), 1.0, params=p)
         t_lat, t_lon = offset_geodetic(float(state.lat), float(state.lon), *truth)
         h, _ = terrain.height(m, t_lat, t_lon)
-        state = _update(state, m, float(h) + SIGMA_M * rng.standard_normal(), params=p)
+        state = _update(
+            state, m, float(h) + SIGMA_M * rng.standard_normal(), params=p, height_var=jnp.nanvar(m.heights)
+        )
         fix = _fix(state, state.lat, state.lon, params=p)
         handed.append(bool(fix.accepted))
         if i == 29:  # 30 samples in: the truth is still 15 samples (14 bump sigmas) from the bump
@@ -331,7 +335,9 @@ def test_reseeding_refinds_a_lost_mode():
         ins_lat, ins_lon = lat1, lon1
         t_lat, t_lon = offset_geodetic(ins_lat, ins_lon, *truth)
         h, _ = terrain.height(ROUGH, t_lat, t_lon)
-        lock = _update(lock, ROUGH, float(h) + SIGMA_M * rng.standard_normal(), params=p)
+        lock = _update(
+            lock, ROUGH, float(h) + SIGMA_M * rng.standard_normal(), params=p, height_var=jnp.nanvar(ROUGH.heights)
+        )
         lock = _regrid(lock, params=p)
     # found again: within two 20 m grid cells of the truth
     assert np.all(np.abs(grid_error(lock, ins_lat, ins_lon, truth)) < 40.0)
@@ -355,7 +361,7 @@ def _mc_track(key, lat, lon, bias, p, n_samples):
         ins = ins + d
         t_lat, t_lon = ins[0] + truth[0] / r_m, ins[1] + truth[1] / (r_n * jnp.cos(ins[0]))
         h, _ = terrain.height(ROUGH, t_lat, t_lon)
-        state = pmf_update(state, ROUGH, h + bias + z, p)
+        state = pmf_update(state, ROUGH, h + bias + z, p, jnp.nanvar(ROUGH.heights))
         return (pmf_regrid(state, p), ins), None
 
     (state, ins), _ = jax.lax.scan(step, (state, ins), noise)

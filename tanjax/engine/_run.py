@@ -87,6 +87,11 @@ def build_params(config: Config, terrain_map) -> Params:
         gps=gps,
         filter=filt.filter_params(config.filter, imu, baro, odometer, gps),
         terrain=terrain_map,
+        # once per run, not per sample (the point-mass filter's scale-factor term): a leaf,
+        # not a static, so programs shared across maps (sweeps) take each map's own
+        terrain_height_var=jnp.asarray(
+            0.0 if terrain_map is None else float(np.nanvar(np.asarray(terrain_map.heights))), dtype=jnp.float64
+        ),
         sensor_height_m=jnp.asarray(config.scenario.sensor_height_m, dtype=jnp.float64),
     )
 

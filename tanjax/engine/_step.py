@@ -36,6 +36,7 @@ class Params(NamedTuple):
     gps: sensors.GpsParams
     filter: filt.FilterParams
     terrain: TerrainMap | None  # None where no terrain aiding is compiled in
+    terrain_height_var: jax.Array  # () m^2, the variance of the map's heights (0 without a map)
     sensor_height_m: jax.Array
 
 

@@ -181,7 +181,7 @@ def _pmf_sample(method, pmf: PmfTrack, s: Sample, params):
     def _sample(pmf):
         moved = tan.pmf_predict(pmf.grid, pmf.dlat, pmf.dlon, pmf.q, pmf.dt, method)
         grid = _where(pmf.active, moved, _pmf_init(method, s.estimate).grid)
-        grid = tan.pmf_update(grid, params.terrain, s.ground, method)
+        grid = tan.pmf_update(grid, params.terrain, s.ground, method, params.terrain_height_var)
         grid = tan.pmf_regrid(grid, method)
         zero = jnp.zeros(())
         return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool))

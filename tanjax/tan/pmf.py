@@ -493,13 +493,16 @@ def _cell_variance(h, on_map):
     return (d_n * d_n + d_e * d_e) / 12.0
 
 
-def pmf_update(state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params: PmfParams, enabled=True) -> PmfState:
+def pmf_update(
+    state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params: PmfParams, height_var, enabled=True
+) -> PmfState:
     """Bayes update with one terrain sample h_meas (m) at the grid's current position, the
-    bias marginalised per point. Skipped (state unchanged) when not enabled or when no
-    grid point with mass lies on the map."""
+    bias marginalised per point; height_var (m^2) the variance of the map's heights, over
+    which the scale factor's error spreads. Skipped (state unchanged) when not enabled or
+    when no grid point with mass lies on the map."""
     h_map, on_map = grid_heights(state, terrain_map, params)
     d = h_meas - jnp.where(on_map, h_map, 0.0)
-    r = params.meas_var_m2 + params.scale_var * jnp.nanvar(terrain_map.heights)  # the scale factor over the heights
+    r = params.meas_var_m2 + params.scale_var * height_var  # the scale factor over the heights
     r = r + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
     S = state.bias_var + r
     nu = d - state.bias_mean
