@@ -629,6 +629,15 @@ def _drift_hypotheses(P_vv, segment_s, cell, params):
     return _in_ellipse(C, qs, cell, params.window_sigma_k).at[dc, dc].set(True)
 
 
+def _hypothesis_start(q, shift, segment):
+    """A drift hypothesis q (cells per segment of L = `segment` samples, segment j at shift
+    + j q) at the whole-cell `shift` [2] as the linear drift through the segments' centres
+    (Delta = j L + (L - 1) / 2 samples before the last): d0 = -q / L (cells per sample) and
+    s0 = shift + d0 (L - 1) / 2, point k, Delta_k samples before the last, at s0 - Delta_k d0."""
+    d0 = -q.astype(jnp.float64) / segment
+    return shift + 0.5 * (segment - 1) * d0, d0
+
+
 def _in_ellipse(C, cells, cell, k):
     """[M, M] whether the N/E offset v = (cells_i, cells_j) x cell (m) lies in the k-sigma
     ellipse v^T C^-1 v <= k^2 of the covariance C [2, 2] (m^2); cells [M] per axis."""
@@ -736,13 +745,10 @@ def tercom_fix(
     #    P_pv is given); each pass regresses r + D d on (G, D), so it solves for d itself, not
     #    its increment, and the prior pulls d, not the step, to zero; the last pass only
     #    evaluates, so r, the geometry and the map samples below belong to the final estimate
-    #    Its start: the best's drift hypothesis q as the linear drift through the segments'
-    #    centres (Delta = j L + (L - 1) / 2 at s_seg + j q): d0 = -q / L, s0 = s_seg + d0 (L - 1) / 2
-    #    (whole cells per segment: a drifted start may be a cell further off, so it reaches 2)
-    q0 = q_best[a, b].astype(jnp.float64)
-    d0 = -q0 / seg
-    s0 = jnp.stack([shifts[a], shifts[b]]) + 0.5 * (seg - 1) * d0
-    reach = jnp.where(jnp.any(q0 != 0), 2.0, 1.0)
+    #    Its start: the best's drift hypothesis as a linear drift (`_hypothesis_start`; whole
+    #    cells per segment: a drifted start may be a cell further off, so it reaches 2)
+    s0, d0 = _hypothesis_start(q_best[a, b], jnp.stack([shifts[a], shifts[b]]), seg)
+    reach = jnp.where(jnp.any(d0 != 0), 2.0, 1.0)
     steps = _GAUSS_NEWTON_STEPS if p.subcell else 0
     delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
     centre = (lambda v: v - jnp.mean(v, axis=0)) if demean else (lambda v: v)
@@ -812,16 +818,15 @@ def tercom_fix(
     P = P + scale_var * jnp.outer(k_scale, k_scale)
 
     # step 2's ambiguity: the best's and the _RIVALS least far local minima's residuals, each
-    #    shift with its drift hypothesis as Gauss-Newton's start lays it, under the final
+    #    shift with its drift hypothesis laid as Gauss-Newton's start is, under the final
     #    residuals' AR(1) correlation
     far_minima = jnp.where(_local_minima(Jm) & far, Jm, jnp.inf).ravel()
     neg, idx = lax.top_k(-far_minima, min(_RIVALS, far_minima.shape[0]))
     cells = jnp.stack([jnp.append(idx // (2 * w + 1), a), jnp.append(idx % (2 * w + 1), b)], -1)
 
     def laid(cell_ij):
-        d_q = -q_best[cell_ij[0], cell_ij[1]].astype(jnp.float64) / seg
-        x = jnp.stack([shifts[cell_ij[0]], shifts[cell_ij[1]]]) + 0.5 * (seg - 1) * d_q - delta[:, None] * d_q
-        h, _ = terrain.height(terrain_map, lat + x[:, 0] * terrain_map.dlat, lon + x[:, 1] * terrain_map.dlon)
+        s_q, d_q = _hypothesis_start(q_best[cell_ij[0], cell_ij[1]], shifts[cell_ij], seg)
+        h, _, _ = _map_along(terrain_map, lat, lon, s_q - delta[:, None] * d_q)
         return centre(h_meas - h)
 
     d_laid = jax.vmap(laid)(cells)
