@@ -1,8 +1,25 @@
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
-# The suite compiles what it tests: no persistent compilation cache in this process or the
-# processes it starts (tests/test_compile_cache.py tests the cache in processes of its own).
-os.environ["TANJAX_COMPILE_CACHE"] = "0"
+# The suite compiles each of its programs once: a persistent compilation cache in a directory
+# of its own, fresh for each session and shared by pytest-xdist's workers (they inherit the
+# environment of the process that made it) and the processes the tests start, so a program
+# another test compiled is loaded, not compiled again. tests/test_compile_cache.py tests the
+# cache in directories of its own.
+_SUITE_CACHE = "TANJAX_SUITE_COMPILE_CACHE"
+_MADE_CACHE = _SUITE_CACHE not in os.environ
+if _MADE_CACHE:
+    os.environ[_SUITE_CACHE] = tempfile.mkdtemp(prefix="tanjax-suite-jax-")
+os.environ["TANJAX_COMPILE_CACHE"] = os.environ[_SUITE_CACHE]
+
+# One CPU device per process: each device compiles its own copy of a program, and a track's
+# bits do not depend on the device count (tests/test_engine.py runs the small config in a
+# process of two devices against this one), so the suite's two workers compile each program
+# once instead of twice. An explicit device count in XLA_FLAGS wins.
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=1"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -100,7 +117,7 @@ def results_file(small_config_path, tmp_path_factory):
 @pytest.fixture
 def cache_environment(tmp_path, monkeypatch):
     """This process with no TANJAX_COMPILE_CACHE and an empty XDG cache (the setting is read
-    where `configure` is called); the suite's setting (off) back afterwards."""
+    where `configure` is called); the suite's cache back afterwards."""
     monkeypatch.delenv("TANJAX_COMPILE_CACHE")
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
@@ -108,4 +125,9 @@ def cache_environment(tmp_path, monkeypatch):
     monkeypatch.undo()
     from tanjax import _cache
 
-    assert _cache.configure() is None
+    assert _cache.configure() == Path(os.environ[_SUITE_CACHE])
+
+
+def pytest_unconfigure(config):
+    if _MADE_CACHE:  # the session's process that made it (not an xdist worker)
+        shutil.rmtree(os.environ[_SUITE_CACHE], ignore_errors=True)

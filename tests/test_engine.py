@@ -19,7 +19,7 @@ def _run(config, world, **kw):
 
 @pytest.fixture(scope="module")
 def reference(small_config, small_truth):
-    """6 tracks, chunk_size 4 per device (one chunk over both devices)."""
+    """6 tracks, chunk_size 4 per device."""
     return _run(small_config, small_truth)
 
 
@@ -33,18 +33,16 @@ def test_output_shapes_and_sanity(reference, small_config):
     assert reference.summary.n_converged == 6
 
 
-def test_results_independent_of_chunking_and_devices(reference, small_config, small_truth):
+def test_results_independent_of_chunking(reference, small_config, small_truth):
     """A track's result depends on its key only, bit for bit: across chunk sizes (2 tracks
-    per device per chunk against the reference's 3; an odd 7 is checked by the sweep
-    tests' batching) and across device counts (every device runs the same single-device
-    program on its slice)."""
+    per device per chunk against the reference's 4; an odd 7 is checked by the sweep tests'
+    batching). Across device counts: tests/test_compile_cache.py (two devices in a process
+    against this process's one) and tests/test_distributed.py (two processes)."""
     two_per_device = small_config.replace(monte_carlo=dataclasses.replace(small_config.monte_carlo, chunk_size=1))
     a = _run(two_per_device, small_truth)
-    assert engine.tracks_per_device(1, 6, 2) == 2  # a batch of one would compile differently
-    b = _run(small_config, small_truth, devices=jax.devices()[:1])
-    for other in (a, b):
-        for name, x, y in zip(engine.TrackOutput._fields, reference.output, other.output):
-            np.testing.assert_array_equal(x, y, err_msg=name)
+    assert engine.tracks_per_device(1, 6, len(jax.devices())) == 2  # a batch of one would compile differently
+    for name, x, y in zip(engine.TrackOutput._fields, reference.output, a.output):
+        np.testing.assert_array_equal(x, y, err_msg=name)
 
 
 def test_progress_advances_with_simulated_time(small_config, small_truth, monkeypatch):
@@ -52,9 +50,11 @@ def test_progress_advances_with_simulated_time(small_config, small_truth, monkey
     steps = []
     monkeypatch.setattr(engine.Progress, "update", lambda self, n: steps.append(n))
     small = small_config.replace(monte_carlo=dataclasses.replace(small_config.monte_carlo, chunk_size=2))
-    res = _run(small, small_truth, n_tracks=5, progress=True)  # 2 chunks of 2 x 2, the last one short
+    res = _run(small, small_truth, n_tracks=5, progress=True)  # chunks of 2 per device, the last one short
     n_blocks = engine.make_schedule(small, small_truth.truth, small_truth.terrain_map).n_blocks
-    assert n_blocks > 1 and len(steps) == 2 * len(jax.devices()) * n_blocks
+    n_devices = len(jax.devices())
+    n_chunks = -(-5 // (2 * n_devices))
+    assert n_blocks > 1 and len(steps) == n_chunks * n_devices * n_blocks
     assert sum(steps) == pytest.approx(5) and res.n_tracks == 5
 
 

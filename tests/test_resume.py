@@ -3,9 +3,9 @@ its last completed chunk and gives a results file equal, dataset by dataset and 
 bit, to an uninterrupted run; a part file of another config is refused in one line. And
 the provenance every results file carries, printed by `tanjax report`.
 
-The killed and the resumed runs are processes of their own, each compiling its own
-programs (the suite runs with the persistent compilation cache off); the uninterrupted run they
-are compared with runs in this process, through the same command-line entry point.
+The killed and the resumed runs are processes of their own (they load the programs the
+uninterrupted run compiled from the suite's compilation cache); the uninterrupted run they are
+compared with runs in this process, through the same command-line entry point.
 """
 
 import os
@@ -23,7 +23,7 @@ from tanjax import cli, io
 
 ROOT = Path(__file__).resolve().parents[1]
 N_TRACKS = 16
-ARGS = ["--quiet", "--tracks", str(N_TRACKS), "--set", "monte_carlo.chunk_size=2"]  # 4 chunks of 2 x 2 devices
+ARGS = ["--quiet", "--tracks", str(N_TRACKS), "--set", "monte_carlo.chunk_size=2"]  # chunks of 2 tracks per device
 TIMING = ("wall_s", "compile_s", "resumed_at_track")  # the attributes that differ between the runs
 
 
@@ -121,7 +121,7 @@ def test_provenance_is_recorded_and_reported(killed_and_resumed, capsys):
     assert p["jax_version"] == jax.__version__ and p["numpy_version"] == np.__version__
     assert int(p["device_count"]) == len(jax.devices()) and str(p["device_kind"]).startswith("cpu")
     assert len(p["map_heights_sha256"]) == 64 and len(p["truth_sha256"]) == 64
-    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) > 0  # the resumed process compiled its programs
+    assert float(p["wall_s"]) > 0 and float(p["compile_s"]) > 0  # the resumed process compiled or loaded its programs
     assert cli.main(["report", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1].startswith(f"{out}: tanjax ") and p["truth_sha256"][:16] in lines[-1]
