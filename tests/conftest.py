@@ -15,8 +15,8 @@ if _MADE_CACHE:
 os.environ["TANJAX_COMPILE_CACHE"] = os.environ[_SUITE_CACHE]
 
 # One CPU device per process: each device compiles its own copy of a program, and a track's
-# bits do not depend on the device count (tests/test_engine.py runs the small config in a
-# process of two devices against this one), so the suite's two workers compile each program
+# bits do not depend on the device count (tests/test_compile_cache.py runs the small config
+# in a process of two devices against one device here), so the suite's two workers compile each program
 # once instead of twice. An explicit device count in XLA_FLAGS wins.
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=1"

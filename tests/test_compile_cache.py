@@ -76,8 +76,8 @@ def test_on_by_default_a_second_run_loads_every_engine_program_and_gives_the_sam
     with h5py.File(outs[0]) as a, h5py.File(outs[1]) as b:
         for name in ("error/pos_ned_m", "sigma/pos_ned_m", "fixes/error_ne_m"):
             np.testing.assert_array_equal(a[name][...], b[name][...])
-    assert int(io.read_provenance(outs[0])["device_count"]) == 2 and len(jax.devices()) == 1
-    one_device = tanjax.run(small_config, small_truth).output
+    assert int(io.read_provenance(outs[0])["device_count"]) == 2
+    one_device = tanjax.run(small_config, small_truth, devices=jax.devices()[:1]).output
     two_devices = io.read_results(outs[0])
     for name in engine.TrackOutput._fields:
         np.testing.assert_array_equal(getattr(two_devices, name), getattr(one_device, name), err_msg=name)

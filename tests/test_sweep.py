@@ -3,10 +3,10 @@ resume after an interruption, the refusal to overwrite, the report and the noteb
 
 Every run here has one compiled shape (4 tracks, 180 s at 20 Hz on a 9 km fractal map,
 TERCOM on), so the module compiles the single-run program once and the point-batched
-program once; the sweep runs its points in batches of chunk_size 4 x devices / 4 tracks per
-call (one point on the suite's one device, tests/conftest.py; two on two devices, the resumed
-sweep's 3 pending points then two batches of two, the last padded), and so does the resumed
-sweep, which reuses the same compile.
+program once; the sweep and the resumed sweep run their points in batches of chunk_size 4 x
+devices / 4 tracks per call (one point on the suite's one device, tests/conftest.py; on two
+devices two, the resumed sweep's 3 pending points then two batches of two, the last padded),
+all with the same compile.
 """
 
 import os
