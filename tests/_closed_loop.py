@@ -164,6 +164,7 @@ def run_tracks(keys, traj, fp, sp: Sensors, aids, imu_per_epoch, spd=False):
         filter=fp,
         terrain=None,
         terrain_height_var=jnp.zeros(()),
+        terrain_interp_var=jnp.zeros(()),
         sensor_height_m=jnp.zeros(()),
     )
     shape = engine.EpochShape(

@@ -1,4 +1,5 @@
-"""Sampling: bilinear / bicubic height and gradient, off-map flags, covers."""
+"""Sampling: bilinear / bicubic height and gradient, off-map flags, covers, the variance of
+the bilinear surface against the bicubic one."""
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +14,7 @@ from tanjax.terrain import (
     gradient_bicubic,
     height,
     height_bicubic,
+    interpolation_var,
     metric_map,
 )
 
@@ -208,3 +210,19 @@ def test_bicubic_needs_three_cells_per_axis():
     m = geographic_map(np.zeros((2, 5)), LAT0, LON0, DLAT, DLON)
     with pytest.raises(ValueError, match="at least 3 x 3"):
         height_bicubic(m, LAT0, LON0)
+
+
+def test_interpolation_var_is_the_mean_square_of_bilinear_against_bicubic_at_cell_centres():
+    """The closed-form stencil against both samplers evaluated at every interior cell centre
+    (the cells whose 4 x 4 Catmull-Rom stencil lies on the map: rows 1 .. R-3), round-off; on
+    a bilinear surface the two agree and the variance is zero (the bicubic is exact on
+    quadratics, and a + b r + c s + d r s is quadratic)."""
+    rng = np.random.default_rng(4)
+    m = grid_map(lambda r, c: 300.0 + 40.0 * rng.standard_normal(r.shape))
+    row, col = np.meshgrid(np.arange(1, ROWS - 2) + 0.5, np.arange(1, COLS - 2) + 0.5, indexing="ij")
+    lat, lon = at(row.ravel(), col.ravel())
+    d = np.asarray(height(m, lat, lon)[0]) - np.asarray(height_bicubic(m, lat, lon)[0])
+    np.testing.assert_allclose(interpolation_var(m.heights), np.mean(d**2), rtol=1e-9)
+    assert interpolation_var(m.heights) > 1.0  # metres on a 40 m white-noise map
+    flat = grid_map(lambda r, c: 400.0 + 2.5 * r - 1.25 * c + 0.03 * r * c)
+    assert interpolation_var(flat.heights) < 1e-20

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tanjax import _cache, metrics
+from tanjax import _cache, metrics, terrain
 from tanjax import filter as filt
 from tanjax.config import Config, ConfigError
 from tanjax.engine._bound import BoundRecord, posterior_bound
@@ -92,6 +92,9 @@ def build_params(config: Config, terrain_map) -> Params:
         terrain_height_var=jnp.asarray(
             0.0 if terrain_map is None else float(np.nanvar(np.asarray(terrain_map.heights))), dtype=jnp.float64
         ),
+        terrain_interp_var=jnp.asarray(
+            0.0 if terrain_map is None else terrain.interpolation_var(terrain_map.heights), dtype=jnp.float64
+        ),
         sensor_height_m=jnp.asarray(config.scenario.sensor_height_m, dtype=jnp.float64),
     )
 
@@ -104,7 +107,7 @@ def method_params(config: Config):
     return {
         "tercom": lambda: config.tercom.params(map_error),
         "pmf": lambda: config.pmf.params(baro, map_error, config.scenario.speed_mps),
-        "sitan": lambda: config.sitan.params(baro.noise_sigma, map_error),
+        "sitan": lambda: config.sitan.params(map_error),
     }[config.tan.method]()
 
 

@@ -220,20 +220,23 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
 class SitanTrack(NamedTuple):
     """One track's SITAN: the acquisition bank, the lock monitor, whether it tracks (after a
     collapse) or acquires, and, since the last sample, the growth of the filter's position
-    covariance by its predictions (m^2, the bank's process noise)."""
+    covariance by its predictions (m^2, the bank's process noise) and the INS's N/E
+    displacement (m, the step between samples)."""
 
     bank: tan.sitan.Bank
     lock: tan.sitan.LockMonitor
     tracking: jax.Array  # bool
     q: jax.Array  # [2, 2]
+    step: jax.Array  # [2]
 
 
 def _sitan_init(method, est) -> SitanTrack:
     return SitanTrack(
-        bank=tan.sitan.bank_init(est.P[:2, :2], method),
+        bank=tan.sitan.bank_init(est.P[:2, :2], est.P[2, 2], method),
         lock=tan.sitan.lock_init(method),
         tracking=jnp.zeros((), bool),
         q=jnp.zeros((2, 2)),
+        step=jnp.zeros(2),
     )
 
 
@@ -252,22 +255,29 @@ def _sitan_sample(method, st: SitanTrack, s: Sample, params):
     its NIS for the lock monitor."""
     est = s.estimate
     z = est.nav.h - params.sensor_height_m  # zero clearance: the INS's ground height
-    bank = st.bank._replace(correction=st.bank.correction - _ne_moved(est, s.predicted))
-    st = st._replace(bank=bank, q=st.q + s.predicted.P[:2, :2] - s.start.P[:2, :2])
+    bank = st.bank._replace(correction=st.bank.correction.at[:, :2].add(-_ne_moved(est, s.predicted)))
+    st = st._replace(
+        bank=bank, q=st.q + s.predicted.P[:2, :2] - s.start.P[:2, :2], step=st.step + est.nav.v_ned[:2] * s.dt
+    )
+    done = dict(q=jnp.zeros((2, 2)), step=jnp.zeros(2))
 
     def _acquire(st):
         bank = tan.sitan.bank_predict(st.bank, st.q)
-        bank = tan.sitan.bank_update(bank, params.terrain, est.nav.lat, est.nav.lon, z, est.P[2, 2], method)
-        return st._replace(bank=bank, q=jnp.zeros((2, 2))), est
+        bank = tan.sitan.bank_update(
+            bank, params.terrain, est.nav.lat, est.nav.lon, z, st.step, params.terrain_interp_var, method
+        )
+        return st._replace(bank=bank, **done), est
 
     def _track(st):
-        plane = tan.sitan.plane_fit(params.terrain, est.nav.lat, est.nav.lon, est.P[:2, :2], method)
+        plane = tan.sitan.plane_fit(
+            params.terrain, est.nav.lat, est.nav.lon, est.P[:2, :2], method, st.step, params.terrain_interp_var
+        )
         lin = tan.sitan.tracking_measurement(plane, z, est.P.shape[0], method)
         apply = tan.sitan.informative(plane, est.P[:2, :2], method)
         tracked, info = filt.error_update(est, lin, apply, params.filter)
         nis = info.innovation[0] ** 2 / info.S[0, 0]
         lock = tan.sitan.lock_update(st.lock, nis, apply)
-        return st._replace(lock=lock, q=jnp.zeros((2, 2))), tracked
+        return st._replace(lock=lock, **done), tracked
 
     def _sample(st):
         return jax.lax.cond(st.tracking, _track, _acquire, st)
@@ -278,8 +288,9 @@ def _sitan_sample(method, st: SitanTrack, s: Sample, params):
 def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
     """At a block end: acquiring, the bank's collapse test, and on a collapse its information
     gain as a N/E fix, after which SITAN tracks; tracking, a lost lock (the windowed NIS)
-    re-opens the search (reopen_sigma_m added to the filter's position sigma) and re-seeds
-    the bank from it. The checks in TERCOM's slots: full =
+    re-opens the search (reopen_sigma_m^2 added to the filter's N/E position variances, and
+    (reopen_sigma_m / T)^2 to its velocity's, T the monitor's window) and re-seeds the bank
+    from it. The checks in TERCOM's slots: full =
     acquiring, unique = collapsed, conditioned = positive definite gain, in_gate = taken by
     the filter's gate; on_map = the lock held; the rest True."""
     bank_fix = tan.sitan.bank_fix(st.bank, method)
@@ -290,8 +301,9 @@ def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
     est, info = filt.update_position_fix(est, filt.PositionFix(lat, lon, bank_fix.R), params.filter, offered)
     used = info.accepted & offered
     lost = enabled & st.tracking & tan.sitan.lock_lost(st.lock, method)
-    reopened = est._replace(P=est.P.at[:2, :2].add(method.reopen_sigma_m**2 * jnp.eye(2)))
-    est = _where(lost, reopened, est)
+    reopen = method.reopen_sigma_m**2 * jnp.eye(2)
+    window_s = method.lock_window * sample_dt
+    est = filt.widen_position(est, reopen, reopen / window_s**2, lost)
     restart = _sitan_init(method, est)
     st = _where(used, restart._replace(tracking=jnp.ones((), bool)), st)
     st = _where(lost, restart, st)

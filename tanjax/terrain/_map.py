@@ -253,6 +253,24 @@ def gradient_bicubic(m: TerrainMap, lat, lon):
     return _ned_gradient(m, lat, dh_drow, dh_dcol, on_map)
 
 
+def interpolation_var(heights) -> float:
+    """The mean square (m^2) of the bilinear surface against the bicubic one through the same
+    posts, at the cell centres (where the two differ most: an upper bound of the mean over a
+    cell), over the cells whose 4 x 4 stencil is on the map and finite. NumPy, once per map.
+
+    At a centre the bilinear height is the mean of the cell's corners and the Catmull-Rom
+    one the tensor product of the weights (-1, 9, 9, -1) / 16 over the 4 x 4 stencil."""
+    h = np.asarray(heights, dtype=np.float64)
+    if min(h.shape) < 4:
+        return 0.0
+    cubic = np.array([-1.0, 9.0, 9.0, -1.0]) / 16
+    linear = np.array([0.0, 0.5, 0.5, 0.0])
+    kernel = np.outer(cubic, cubic) - np.outer(linear, linear)
+    rows, cols = h.shape[0] - 3, h.shape[1] - 3
+    diff = sum(kernel[i, j] * h[i : i + rows, j : j + cols] for i in range(4) for j in range(4))
+    return float(np.nanmean(diff**2)) if np.isfinite(diff).any() else 0.0
+
+
 def covers(m: TerrainMap, lat, lon, margin_m=0.0):
     """Whether every point (lat, lon arrays) lies on the map at least margin_m inside its edge.
 
