@@ -3,7 +3,10 @@
 `engine.run` of the shipped configs, 200 tracks each, over the TERCOM window and ALL
 tracks, diverged included: the mean of (error / filter sigma)^2 of N and E must lie in
 [0.5, 2]. The configs: the quickstart and the Table 2 odometer row (real terrain, low-grade
-IMU) and the Terrain 2 high-grade row (synthetic terrain, no odometer). Not yet here, as
+IMU) and the Terrain 2 high-grade row (synthetic terrain, no odometer), with TERCOM; the
+quickstart with SITAN (measured 1.14 / 1.22 at commit 44d4427; its rows without the odometer,
+11.42 / 12.16, and on the paper's terrains, cautious at 0.34-0.79 in one axis or both at 100
+tracks, are not here). Not yet here for TERCOM, as
 they fail the bound (measured with experiments/consistency.py, 100 tracks, commit 13fc7a8):
 the rows without odometer on real terrain (mean (e/sigma)^2 N/E 18 / 12.5), with the low-grade
 IMU on Terrain 1 and 2 (20 / 1.9, 4.4 / 1.1) and Terrain 1 with the high-grade IMU (2.5 /
@@ -31,13 +34,18 @@ from tanjax import metrics, report
 
 ROOT = Path(__file__).resolve().parents[1]
 N_TRACKS = 200
-CONFIGS = ["quickstart.toml", "table2/with_odometer.toml", "table2/terrain2_high_imu.toml"]
+CASES = [
+    ("quickstart.toml", "tercom"),
+    ("table2/with_odometer.toml", "tercom"),
+    ("table2/terrain2_high_imu.toml", "tercom"),
+    ("quickstart.toml", "sitan"),
+]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", CONFIGS)
-def test_engine_sigmas_tell_the_truth(name):
-    cfg = tanjax.load_config(ROOT / "configs" / name)
+@pytest.mark.parametrize(("name", "method"), CASES)
+def test_engine_sigmas_tell_the_truth(name, method):
+    cfg = tanjax.load_config(ROOT / "configs" / name, [f"tan.method={method}"])
     res = tanjax.run(cfg, n_tracks=N_TRACKS)
     out = res.output
     c = report.consistency_of(res)
@@ -46,7 +54,9 @@ def test_engine_sigmas_tell_the_truth(name):
     se = per_track.std(axis=0, ddof=1) / np.sqrt(N_TRACKS)
     assert np.all(se[:2] < 0.1), se
     assert np.all((c.nees_ned[:2] >= 0.5) & (c.nees_ned[:2] <= 2.0)), c.nees_ned
-    assert c.n_fixes > N_TRACKS  # a few accepted fixes per track at least
+    # the terrain was used: TERCOM, a few accepted fixes per track at least; SITAN, every
+    # track's bank collapsed (once, then it tracks with every sample)
+    assert c.n_fixes > N_TRACKS if method == "tercom" else c.n_fixes >= N_TRACKS
 
 
 @pytest.mark.slow
