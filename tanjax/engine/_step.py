@@ -37,9 +37,7 @@ class Params(NamedTuple):
     filter: filt.FilterParams
     terrain: TerrainMap | None  # None where no terrain aiding is compiled in
     terrain_height_var: jax.Array  # () m^2, the variance of the map's heights (0 without a map)
-    terrain_interp_var: (
-        jax.Array
-    )  # () m^2, the map's bilinear surface against the ground's bicubic (terrain.interpolation_var)
+    terrain_interp_var: jax.Array  # () m^2, the map's bilinear against bicubic surface (interpolation_var)
     sensor_height_m: jax.Array
 
 
