@@ -83,14 +83,13 @@ def test_misfit_is_counted_once_per_span_along_the_track():
     white = float(sitan.plane_fit(m, lat, lon, jnp.asarray(P), PARAMS).residual_var)
     assert white > 1.0  # a rough map: the misfit is metres
     k = PARAMS.plane_sigma_k
+    # along E, along N, diagonal, and 600 m east: beyond the 200 m span east, so n_c = 1 there
     for step in ([0.0, CELL], [CELL, 0.0], [CELL / np.sqrt(2)] * 2, [0.0, 600.0]):
         step = np.asarray(step)
         t = step / np.linalg.norm(step)
         n_c = max(1.0, 2 * k * np.sqrt(t @ P @ t) / np.linalg.norm(step))
         counted = float(sitan.plane_fit(m, lat, lon, jnp.asarray(P), PARAMS, jnp.asarray(step), 0.25).residual_var)
         np.testing.assert_allclose(counted, n_c * white + 0.25, rtol=1e-12)
-    # 600 m steps are beyond the 200 m span east: each sample its own misfit (n_c = 1)
-    assert n_c == 1.0
 
 
 def test_member_update_is_the_linear_kalman_update_of_its_position_and_height():

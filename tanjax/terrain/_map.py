@@ -259,11 +259,12 @@ def interpolation_var(heights) -> float:
     cell), over the cells whose 4 x 4 stencil is on the map and finite. NumPy, once per map.
 
     At a centre the bilinear height is the mean of the cell's corners and the Catmull-Rom
-    one the tensor product of the weights (-1, 9, 9, -1) / 16 over the 4 x 4 stencil."""
+    one the tensor product of `_cubic_weights` at t = 1/2, (-1, 9, 9, -1) / 16, over the
+    4 x 4 stencil."""
     h = np.asarray(heights, dtype=np.float64)
     if min(h.shape) < 4:
         return 0.0
-    cubic = np.array([-1.0, 9.0, 9.0, -1.0]) / 16
+    cubic = np.array([float(w) for w in _cubic_weights(0.5, False, False)[0]])
     linear = np.array([0.0, 0.5, 0.5, 0.0])
     kernel = np.outer(cubic, cubic) - np.outer(linear, linear)
     rows, cols = h.shape[0] - 3, h.shape[1] - 3
