@@ -13,7 +13,8 @@ IMU on Terrain 1 and 2 (20 / 1.9, 4.4 / 1.1) and Terrain 1 with the high-grade I
 1.1), where a minority of false fixes is accepted with an R far too small (fix NIS 5-100;
 the medians of (e/sigma)^2 are 0.4-1.3). The fix-level NIS (`tan.fix_nis`, 2 for an honest
 single fix) is not asserted: it measures 2.9 on the quickstart and 1.8 on Terrain 2 high,
-with a tail (median 1.1).
+with a tail (median 1.1); SITAN's one hand-over per track (its information gain's error
+against its R) 2.72 on the quickstart (median 1.76, 2 of 200 beyond chi2(2)'s 99.9 % point).
 
 The bound. For an honest filter (e / sigma)^2 is chi2(1) at every epoch, mean 1; its samples
 within a track are correlated, but the tracks are independent, so the Monte Carlo error of
@@ -57,6 +58,9 @@ def test_engine_sigmas_tell_the_truth(name, method):
     # the terrain was used: TERCOM, a few accepted fixes per track at least; SITAN, every
     # track's bank collapsed (once, then it tracks with every sample)
     assert c.n_fixes > N_TRACKS if method == "tercom" else c.n_fixes >= N_TRACKS
+    # every used fix has its e^T R^-1 e (not asserted near 2: the module doc), none other
+    used = out.fix_accepted
+    assert np.all(out.fix_nis[used] >= 0) and np.all(np.isnan(out.fix_nis[~used]))
 
 
 @pytest.mark.slow

@@ -426,6 +426,8 @@ def test_engine_runs_the_pmf(small_config, small_truth):
     np.testing.assert_array_equal(out.fix_checks[..., 6], used)  # in_gate: taken by the filter
     assert np.all(out.fix_checks[used][:, [0, 3, 5]])  # set up, unimodal, positive definite
     assert np.all(np.isfinite(out.fix_err[used])) and np.all(np.isnan(out.fix_err[~used]))
+    # each used fix's e^T R^-1 e (its information gain's error against its R), NaN elsewhere
+    assert np.all(out.fix_nis[used] >= 0) and np.all(np.isnan(out.fix_nis[~used]))
     # the tan/ record: the posterior at every attempt in the window (all six blocks here)
     post = out.tan_posterior
     assert post.shape == (4, 6, 6) and np.all(np.isfinite(post))
