@@ -798,3 +798,58 @@ def test_fix_noise_includes_the_correlated_map_error():
         e = (fx.shift - off) * c
         nees.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(fx.R_single), e))
     assert abs(np.concatenate(nees).mean() - 2.0) < 0.72
+
+
+def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lobe():
+    """`_likelihood_spread` against NumPy on a random surface with non-candidates (+inf):
+    the weights exp(-n_eff (J - J_best) / (2 J_best)), n_eff = n (1 - rho) / (1 + rho),
+    normalised over all candidates, their second moment about the best over the cells
+    beyond its Chebyshev exclusion radius; and against theory: a surface flat in N over all
+    M rows and sharp in E is the uniform distribution over the rows, so its moment in N is
+    sum over |i| > e of (i cell_N)^2 / M and none in E; a unique minimum has none."""
+    from tanjax.tan.tercom import _likelihood_spread
+
+    m, n, rho, cell, e = 2 * W + 1, 48, 0.3, np.array([30.0, 24.0]), 2
+    rng = np.random.default_rng(3)
+    J = 4.0 + rng.gamma(1.0, 0.05, (m, m))
+    J[rng.random((m, m)) < 0.2] = np.inf
+    at = np.unravel_index(np.argmin(J), J.shape)
+    best = J[at]
+    rows, cols = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    far = np.maximum(np.abs(rows - at[0]), np.abs(cols - at[1])) > e
+    w = np.where(np.isfinite(J), np.exp(-(J - best) * n * (1 - rho) / (1 + rho) / (2 * best)), 0.0)
+    w = np.where(far, w, 0.0) / w.sum()
+    d = np.stack([(rows - at[0]) * cell[0], (cols - at[1]) * cell[1]])
+    expected = np.einsum("mn,imn,jmn->ij", w, d, d)
+
+    def spread(J, best, far, at):
+        return np.asarray(_likelihood_spread(jnp.asarray(J), best, jnp.asarray(far), jnp.asarray(at), n, rho, cell))
+
+    np.testing.assert_allclose(spread(J, best, far, at), expected, rtol=1e-12)  # the same sums reordered
+    assert expected[0, 0] > 1.0  # the random surface spreads its likelihood over metres
+
+    centre = (W, W)
+    far = np.maximum(np.abs(rows - W), np.abs(cols - W)) > e
+    east = np.abs(cols - W).astype(float)
+    flat_n = 1.0 + 1e3 * east  # sharp in E: exp(-1e3 n_eff / 2) beside the centre column
+    i = np.arange(-W, W + 1)
+    moment = np.sum(np.where(np.abs(i) > e, (i * cell[0]) ** 2, 0.0)) / m
+    got = spread(flat_n, 1.0, far, centre)
+    np.testing.assert_allclose(got[0, 0], moment, rtol=1e-12)
+    assert abs(got[1, 1]) < 1e-12 and abs(got[0, 1]) < 1e-12
+    sharp = 1.0 + 1e3 * (east + np.abs(rows - W))
+    assert np.abs(spread(sharp, 1.0, far, centre)).max() < 1e-12
+
+
+def test_likelihood_spread_leaves_a_unique_match_and_the_gate_alone():
+    """`likelihood_spread` in the fix, on the rough map (a unique minimum, nothing beyond its
+    lobe: the exp(-50) floor of the far cells only): R as without it to round-off, and the
+    gate's S = P + the lobe's R exactly. The spread of a shallow basin: the test above."""
+    row, col = track()
+    h = truth_heights(ROUGH, row, col)
+    prof = profiles(ROUGH, row, col, [(3.3, -2.6)] * 4, h)
+    base, spread = fix(ROUGH, prof), fix(ROUGH, prof, PARAMS._replace(likelihood_spread=True))
+    assert base.accepted.all() and spread.accepted.all()
+    np.testing.assert_allclose(spread.R, base.R, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(spread.S, base.S)
+    np.testing.assert_array_equal(spread.shift, base.shift)

@@ -64,12 +64,19 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    Schur complement, `_normal`; K = (G^T G)^-1 G^T for the shift alone):
 
        R = sigma_r^2 K A K^T + [quantisation diag(dN^2, dE^2)/12 if not subcell]
-           + fix_sigma_floor_m^2 I,   sigma_r^2 = sum r^2 / (N - 2 - 2 fit_drift - demeaned)
+           + fix_sigma_floor_m^2 I + C_J,   sigma_r^2 = sum r^2 / (N - 2 - 2 fit_drift - demeaned)
 
    at the final estimate, A_kl = rho^|k-l| with rho the residuals' lag-1 correlation
    (`residual_correlation`, clipped to [0, 0.95]; A = I without): a misregistered profile
    (what the drift fit leaves: curvature of the INS error, heading) leaves smooth
-   residuals, whose sum over the profile the white form understates; dN, dE = the cell
+   residuals, whose sum over the profile the white form understates; C_J
+   (`likelihood_spread`, msd metrics) the second moment about the best of the profile's
+   likelihood over the searched whole-cell shifts beyond the best's exclusion neighbourhood
+   (step 2), exp(-n_eff (J - J_best) / (2 J_best)), n_eff = N (1 - rho) / (1 + rho)
+   (`_likelihood_spread`): ~0 for a unique minimum, the basin's width for a shallow one
+   wider than the lobe, whose curvature alone says metres; the gate (step 5) takes R
+   without it, the main lobe's: a little likelihood far off would open it to any fix
+   (off by default: its measured effect is in the option's doc); dN, dE = the cell
    size in metres at the last point; with a
    correlated map error (`map_error`, the terrain config's) plus its effect through the
    gradients, K C K^T (`_map_error_covariance`); R_single is this
@@ -92,7 +99,7 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    scale-factor state, or its sigma into R in the 17-state form) and the gate adds
    scale_var k k^T. On Terrain 1 the filter's scale-factor sigma is ~0.1-0.15 % by the
    fixes, |k| ~ 1 km per unit scale across the ridges: a 1-1.5 m term.
-5. Chi-square gate, done here: nu = fix - INS (N/E m), S = P + R, accepted only if
+5. Chi-square gate, done here: nu = fix - INS (N/E m), S = P + R (without C_J), accepted only if
    nu^T S^-1 nu <= chi2_2(chi2_gate_prob) = -2 ln(1 - p). nu and S are returned so the
    filter may gate again with its own covariance.
 
@@ -230,6 +237,18 @@ class TercomConfig:
             "A_kl = rho^|k-l|), not white (sigma_r^2 K K^T): a misregistered profile leaves smooth residuals"
         },
     )
+    likelihood_spread: bool = field(
+        default=False,
+        metadata={
+            "doc": "R adds the second moment of the profile's likelihood beyond the best's main lobe (msd "
+            "metrics; the gate keeps the lobe's R): a shallow basin whose curvature says metres but whose "
+            "likelihood spans hundreds. Table 2 at 100 tracks, seeds 2-3 / 11 / 12: Terrain 1 low IMU "
+            "82 / 77 / 90 converged at (e/sigma)^2 N 4.26 / 4.47 / 3.33 (off: 78 / 74 / 80 at 5.85 / 8.95 / "
+            "7.37), Terrain 1 high 1.18 / 1.16 / 1.34 (1.23 / 1.21 / 1.44), the other rows unchanged but "
+            "one track without the odometer at seed 2 (99 converged, 8.01 against 0.76): off until a "
+            "1,000-track table decides"
+        },
+    )
     overlap_inflation: bool = field(
         default=True,
         metadata={
@@ -297,6 +316,7 @@ class TercomConfig:
             drift_search_cells=self.drift_search_cells,
             drift_segments=self.drift_segments,
             residual_correlation=bool(self.residual_correlation),
+            likelihood_spread=bool(self.likelihood_spread),
             overlap_inflation=bool(self.overlap_inflation),
             reacquire_after=int(self.reacquire_after),
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
@@ -328,6 +348,7 @@ class TercomParams(NamedTuple):
     drift_search_cells: int
     drift_segments: int
     residual_correlation: bool
+    likelihood_spread: bool
     overlap_inflation: bool
     reacquire_after: int
     chi2_gate: float
@@ -367,11 +388,11 @@ class TercomFix(NamedTuple):
 
     lat, lon (rad), h (m, map terrain height); R [2,2] N/E noise (m^2); R_ned [3,3] with the
     height fix (D = -h); accepted (N/E fix), height_accepted; innovation [2] = fix - INS
-    (N/E m), S = P + R (P of the shift when P_pv is given), H_vel [3, 2] the residual's
-    sensitivity to the N/E velocity error (s; zero without P_pv), H_acc [3, 2] to the
-    acceleration error (s^2), H_scale [3] to the barometer's scale-factor error (m per unit
-    scale), R_single the fix's own
-    noise (R before the overlap inflation), offset [2] = nu even when rejected, chi2 = nu^T S^-1 nu;
+    (N/E m), S = P + R less its likelihood spread (the gate's; P of the shift when P_pv is
+    given), H_vel [3, 2] the residual's sensitivity to the N/E velocity error (s; zero
+    without P_pv), H_acc [3, 2] to the acceleration error (s^2), H_scale [3] to the
+    barometer's scale-factor error (m per unit scale), R_single the fix's own noise (R before
+    the overlap inflation), offset [2] = nu even when rejected, chi2 = nu^T S^-1 nu;
     diagnostics: best, second (metric values; m or m^2), ratio, ambiguity (the rivals'
     fraction of the likelihood), shift [2] (rows north,
     cols east, cells, refined), n_candidates, roughness (sigma_T, m), sigma_z (std of
@@ -618,6 +639,26 @@ def _ambiguity(d_best, d_rivals, rivals, rho):
     return jnp.sum(w) / (1.0 + jnp.sum(w))
 
 
+def _likelihood_spread(J, best, far, at, n, rho, cell):
+    """The second moment (m^2, [2, 2]) about the best whole-cell shift `at` (row, col) of the
+    profile's likelihood beyond the best's main lobe (`far` [2W+1, 2W+1], the cells outside its
+    exclusion neighbourhood; the curvature's R describes the lobe): for an msd metric J (the
+    mean square of the residuals, demeaned or not; +inf outside the candidates) the
+    likelihood of shift s is exp(-n_eff (J(s) - J_best) / (2 sigma^2)), sigma^2 = J_best,
+    n_eff = n (1 - rho) / (1 + rho) the AR(1) residuals' effective sample count, normalised
+    over all candidates. A unique minimum gives ~0; a shallow basin wider than the lobe, its
+    width."""
+    var = jnp.maximum(best, _METRIC_RESOLUTION_M**2)
+    n_eff = n * (1.0 - rho) / (1.0 + rho)
+    log_w = -jnp.maximum(J - best, 0.0) * n_eff / (2.0 * var)
+    w = jnp.where(jnp.isfinite(J), jnp.exp(jnp.maximum(log_w, -50.0)), 0.0)
+    w = jnp.where(far, w, 0.0) / jnp.sum(w)
+    i = jnp.arange(J.shape[0], dtype=jnp.float64)
+    d = jnp.stack(jnp.broadcast_arrays((i[:, None] - at[0]) * cell[0], (i[None, :] - at[1]) * cell[1]))  # [2, M, M]
+    C = jnp.einsum("mn,imn,jmn->ij", w, d, d)
+    return jnp.where(jnp.all(jnp.isfinite(C)), C, 0.0)
+
+
 def _drift_hypotheses(P_vv, segment_s, cell, params):
     """The drift hypotheses [2D+1, 2D+1] that the filter's velocity covariance P_vv [2, 2]
     admits: a velocity error dv moves segment j by j L dt dv (segment_s = L dt), so q (cells
@@ -797,9 +838,12 @@ def tercom_fix(
         R = R + jnp.diag(cell * cell) / 12.0
     if p.map_error.correlated_sigma_m > 0:
         R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
-    R_single = R  # one fix's own noise (its NIS); the filter's R counts reused samples once
-    if p.overlap_inflation:
-        R = R * max(1.0, n / p.fix_interval_samples)
+    spread = jnp.zeros((2, 2))
+    if p.likelihood_spread and p.metric.startswith("msd"):
+        spread = _likelihood_spread(Jm, best, far, jnp.stack([a, b]), n, rho, cell)
+    R_single = R + spread  # one fix's own noise (its NIS); the filter's R counts reused samples once
+    inflation = max(1.0, n / p.fix_interval_samples) if p.overlap_inflation else 1.0
+    R, R_lobe = R_single * inflation, R * inflation  # the gate tests the main lobe's R
     conditioned = (lam_min > _MIN_CURVATURE * jnp.sum(g_along * g_along)) & jnp.all(jnp.isfinite(R))
 
     # 4b. the misregistration left in the shift (module doc): the moments L, L2 of the
@@ -834,7 +878,7 @@ def tercom_fix(
 
     # 5. chi-square gate
     nu = s * cell
-    S_inv, _ = inv2(P + R)
+    S_inv, _ = inv2(P + R_lobe)
     chi2 = nu @ S_inv @ nu
     in_gate = chi2 <= p.chi2_gate
 
@@ -876,7 +920,7 @@ def tercom_fix(
         accepted=accepted,
         height_accepted=height_accepted,
         innovation=jnp.where(accepted, nu, 0.0),
-        S=P + R,
+        S=P + R_lobe,
         H_vel=H_vel,
         H_acc=H_acc,
         H_scale=H_scale,
