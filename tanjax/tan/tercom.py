@@ -897,6 +897,7 @@ def tercom_fix(
     lat_f = jnp.where(accepted, lat_n + s[0] * terrain_map.dlat, lat_n)
     lon_f = jnp.where(accepted, lon_n + s[1] * terrain_map.dlon, lon_n)
     R = jnp.where(accepted, R, _REJECTED_VAR_M2 * jnp.eye(2))
+    R_lobe = jnp.where(accepted, R_lobe, _REJECTED_VAR_M2 * jnp.eye(2))
     height_accepted = accepted & ok_along[-1] & p.height_fix
     g_f = jnp.where(height_accepted, g_along[-1], 0.0)
     Rg = R @ g_f
