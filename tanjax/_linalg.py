@@ -17,6 +17,12 @@ def inv2(M):
     return adj / det[..., None, None], det
 
 
+def normalised2(e, M):
+    """e^T M^-1 e of a 2-vector against a 2x2 covariance (one of each)."""
+    M_inv, _ = inv2(M)
+    return e @ M_inv @ e
+
+
 def cholesky2(M):
     """Lower Cholesky factor of symmetric positive definite 2x2 matrices [..., 2, 2]."""
     l00 = jnp.sqrt(M[..., 0, 0])

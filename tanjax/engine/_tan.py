@@ -22,7 +22,7 @@ import numpy as np
 
 from tanjax import earth, tan
 from tanjax import filter as filt
-from tanjax._linalg import inv2
+from tanjax._linalg import normalised2
 from tanjax.engine._schedule import TruthSample
 
 N_CHECKS = len(tan.TercomChecks._fields)
@@ -46,7 +46,7 @@ class FixRecord(NamedTuple):
     error: jax.Array  # [2] fix minus truth, N/E (m); NaN where no fix was used
     checks: jax.Array  # [7] acceptance checks (tan.TercomChecks order; each method says what it puts there)
     nis: jax.Array  # e^T R^-1 e of a used fix against its own model (TERCOM: tan.fix_nis; the PMF and
-    # SITAN: _gain_nis); NaN otherwise
+    # SITAN: of their information gain, chi2 with 2 dof where posterior and prior are honest); NaN otherwise
     reacquired: jax.Array  # bool: the integrity monitor re-opened the search
     tan: jax.Array  # [6] the PMF's posterior before the hand-over (io.TAN_POSTERIOR): its mean minus
     # the truth N/E (m), its sigma N/E (m), its N/E correlation, its multimodality (TV distance); NaN otherwise
@@ -68,14 +68,6 @@ def _where(on, new, old):
 
 def _fix_error(truth: TruthSample, lat, lon):
     return earth.geodetic_to_ned_offset(truth.lat, truth.lon, truth.h, lat, lon, truth.h)[:2]
-
-
-def _gain_nis(error, R):
-    """e^T R^-1 e of an information-gain fix (the PMF's, SITAN's): its error e (fix minus
-    truth, N/E) against its noise R, chi2 with 2 degrees of freedom (mean 2) where the
-    posterior and the prior it divides out are honest."""
-    R_inv, _ = inv2(R)
-    return error @ R_inv @ error
 
 
 # --- TERCOM ------------------------------------------------------------------------------
@@ -221,7 +213,7 @@ def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
         [fix.mean + ins_error, sigma, (fix.cov[0, 1] / (sigma[0] * sigma[1]))[None], fix.tv[None]]
     )
     posterior = jnp.where(enabled & pmf.active, posterior, jnp.nan)
-    nis = jnp.where(used, _gain_nis(fix_error, fix.R), jnp.nan)
+    nis = jnp.where(used, normalised2(fix_error, fix.R), jnp.nan)
     record = FixRecord(used, error, checks, nis, jnp.zeros((), bool), posterior)
     return _where(used, restart, pmf), est, record
 
@@ -322,7 +314,7 @@ def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
     yes = jnp.ones((), bool)
     checks = jnp.stack([acquiring, ~lost, yes, bank_fix.collapsed, yes, bank_fix.collapsed, used]) & enabled
     fix_error = _fix_error(truth, lat, lon)
-    error, nis = jnp.where(used, fix_error, jnp.nan), jnp.where(used, _gain_nis(fix_error, bank_fix.R), jnp.nan)
+    error, nis = jnp.where(used, fix_error, jnp.nan), jnp.where(used, normalised2(fix_error, bank_fix.R), jnp.nan)
     return st, est, FixRecord(used, error, checks, nis, lost, jnp.array(_NO_POSTERIOR))
 
 

@@ -121,7 +121,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from tanjax import earth, terrain
-from tanjax._linalg import eig_min2, inv2
+from tanjax._linalg import eig_min2, inv2, normalised2
 
 METRICS = ("mad", "msd", "mad_demeaned", "msd_demeaned")
 _GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete in 2-3 steps
@@ -968,6 +968,4 @@ def fix_nis(fix: TercomFix, fix_error_ne, vel_error_ne):
     the modelled misregistration H_vel dv, R = the fix's own noise `R_single` (2 dof: mean
     2 for honest noise). The acceleration term H_acc a is not taken out (the true tilt and
     accelerometer-bias errors are not passed), so where it matters the NIS reads high."""
-    e = fix_error_ne + fix.H_vel[:2] @ vel_error_ne
-    R_inv, _ = inv2(fix.R_single)
-    return e @ R_inv @ e
+    return normalised2(fix_error_ne + fix.H_vel[:2] @ vel_error_ne, fix.R_single)
