@@ -139,11 +139,31 @@ def test_initial_state_has_the_carried_state_types(small_config, small_truth, me
         assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type), jax.tree_util.keystr(path[0])
 
 
+def test_map_height_bounds_the_down_channel_where_no_fix_is_accepted(small_config):
+    """On a map too smooth for TERCOM (sigma_T 3 m: every profile is refused as too smooth)
+    the map's height under the INS, regressed over its N/E covariance, still holds the down
+    channel, which the barometer alone leaves at its bias (5 m sigma): the down sigma falls
+    below 1.5 m, and tells the truth: at the last epoch (e/sigma)^2 over 128 independent
+    tracks has mean 1 and standard error sqrt(2 / 128) = 0.125 for an honest filter, so
+    [0.5, 2] is 4 standard errors from 1 below (and 8 above)."""
+    cfg = small_config.replace(
+        terrain=dataclasses.replace(small_config.terrain, sigma_t_m=3.0),
+        monte_carlo=dataclasses.replace(small_config.monte_carlo, n_tracks=128),
+    )
+    out = _run(cfg, tanjax.simulate_truth(cfg)).output
+    full, rough = out.fix_checks[..., 0], out.fix_checks[..., 4]  # tan.TercomChecks order
+    assert full.sum(axis=1).min() >= 5 and not rough.any() and not out.fix_accepted.any()
+    e, s = out.pos_err[:, -1, 2], out.pos_sigma[:, -1, 2]
+    assert s.mean() < 1.5, s.mean()
+    assert 0.5 <= np.mean((e / s) ** 2) <= 2.0, np.mean((e / s) ** 2)
+
+
 def test_tercom_north_east_fix_without_the_map_height(small_config, small_truth):
     """`tercom.height_fix = false`: the fix is N/E alone (its 2 x 2 R, its velocity and
     acceleration sensitivities' N/E rows) and still bounds the error, as in the test above;
-    the down channel gets nothing from the map."""
-    cfg = small_config.replace(tercom=dataclasses.replace(small_config.tercom, height_fix=False))
+    with `map_height_update = false` too the down channel gets nothing from the map."""
+    tercom = dataclasses.replace(small_config.tercom, height_fix=False, map_height_update=False)
+    cfg = small_config.replace(tercom=tercom)
     off = cfg.replace(
         aiding=dataclasses.replace(cfg.aiding, tercom=((1000.0, 1001.0),)),
         output=dataclasses.replace(cfg.output, stats_window_s=(0.0, 96.0)),

@@ -241,6 +241,27 @@ def test_measurement_sensitivity_is_the_jacobian_of_the_prediction(name):
     assert np.abs(J).max() > 0.5
 
 
+def test_map_height_residual_is_its_h_times_the_error_on_a_plane():
+    """A vehicle on a planar ground of slope g (N/E, m/m): the map under the estimate reads
+    the true altitude plus g . (p^ - p), so h_map - h^ = g . dp_NE + dp_D = H e for the
+    estimate whose error state is e. The N/E offset is first order in e (relative |e| / R,
+    1e-6 here, as the position fix's bound in the test above); the D part is exact."""
+    truth = moving_estimate(4)
+    e = np.zeros(N)
+    e[:3] = [12.0, -7.0, 2.5]
+    est = _with_error(truth, jnp.asarray(e))
+    g = np.array([0.12, -0.05])
+    t, n = truth.nav, est.nav
+    offset = np.asarray(earth.geodetic_to_ned_offset(t.lat, t.lon, t.h, n.lat, n.lon, n.h))  # p^ - p
+    h_map = float(t.h) + g @ offset[:2]
+    model = filt.map_height_model(est, h_map, jnp.asarray(g), 0.5)
+    H = np.asarray(model.H)[0]
+    np.testing.assert_array_equal(H[:3], [g[0], g[1], 1.0])
+    assert not np.any(H[3:])
+    np.testing.assert_allclose(float(model.residual[0]), H @ e, rtol=0, atol=2 * np.abs(e).max() ** 2 / earth.A + 1e-9)
+    np.testing.assert_allclose(model.R, [0.5])
+
+
 def test_position_fix_carries_its_misregistration_rows():
     """A fix of a position behind the last (TERCOM's profile): H = [I 0] with H_vel in the
     N/E velocity columns and H_err added over the whole state, exactly as given."""

@@ -848,7 +848,7 @@ def test_likelihood_spread_leaves_a_unique_match_and_the_gate_alone():
     row, col = track()
     h = truth_heights(ROUGH, row, col)
     prof = profiles(ROUGH, row, col, [(3.3, -2.6)] * 4, h)
-    base, spread = fix(ROUGH, prof), fix(ROUGH, prof, PARAMS._replace(likelihood_spread=True))
+    base, spread = fix(ROUGH, prof, PARAMS._replace(likelihood_spread=False)), fix(ROUGH, prof)  # on by default
     assert base.accepted.all() and spread.accepted.all()
     np.testing.assert_allclose(spread.R, base.R, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(spread.S, base.S)

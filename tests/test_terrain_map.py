@@ -1,5 +1,5 @@
 """Sampling: bilinear / bicubic height and gradient, off-map flags, covers, the variance of
-the bilinear surface against the bicubic one."""
+the bilinear surface against the bicubic one, the height's moments under an uncertain position."""
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +14,7 @@ from tanjax.terrain import (
     gradient_bicubic,
     height,
     height_bicubic,
+    height_moments,
     interpolation_var,
     metric_map,
 )
@@ -226,3 +227,47 @@ def test_interpolation_var_is_the_mean_square_of_bilinear_against_bicubic_at_cel
     assert interpolation_var(m.heights) > 1.0  # metres on a 40 m white-noise map
     flat = grid_map(lambda r, c: 400.0 + 2.5 * r - 1.25 * c + 0.03 * r * c)
     assert interpolation_var(flat.heights) < 1e-20
+
+
+def _moments_map(f):
+    """A 6 km metric map (200 x 200 cells of 30 m) of f(n, e) (m north and east of its centre),
+    and the centre's lat, lon."""
+    n, e = (np.mgrid[0:200, 0:200] - 100.0) * 30.0
+    m = metric_map(f(n, e), LAT0, LON0, 30.0, 30.0, first_ne_m=(-3000.0, -3000.0))
+    return m, LAT0, LON0
+
+
+P_NE = np.array([[300.0**2, 0.4 * 300.0 * 200.0], [0.4 * 300.0 * 200.0, 200.0**2]])  # m^2, correlated
+
+
+def test_height_moments_of_a_plane_are_its_height_and_slope():
+    # A plane is linear in the offset: the regression is exact, the remainder zero. The map's
+    # affine lat/lon grid and the first-order offsets bend it by ~d/R (1e-4 over 1 km).
+    m, lat, lon = _moments_map(lambda n, e: 400.0 + 0.1 * n - 0.05 * e)
+    mom = height_moments(m, lat, lon, 0.0, P_NE)
+    h0, _ = height(m, lat, lon)
+    g0, _ = gradient(m, lat, lon)
+    assert bool(mom.on_map)
+    np.testing.assert_allclose(mom.mean, h0, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(mom.slope, g0, rtol=1e-3)
+    assert float(mom.residual_var) < 1e-6 * float(g0 @ P_NE @ g0)  # of the plane's variance, 1,000 m^2
+
+
+def test_height_moments_of_a_bowl_match_the_normal_moments():
+    # h = c dn^2 under dn ~ N(0, s^2): mean c s^2, no regression on the offset (odd moments
+    # vanish), remainder var = 2 c^2 s^4; Gauss-Hermite of order 7 is exact to degree 13. The
+    # bilinear map lies above the parabola by at most c cell^2 / 4 = 0.0225 m, which bounds
+    # the mean's error and moves the variance by at most 2 sqrt(162) 0.0225 = 0.6 m^2 (0.4 %).
+    c = 1e-4
+    m, lat, lon = _moments_map(lambda n, e: c * n * n)
+    mom = height_moments(m, lat, lon, 0.0, P_NE)
+    s2 = P_NE[0, 0]
+    np.testing.assert_allclose(mom.mean, c * s2, rtol=0, atol=0.0225)
+    np.testing.assert_allclose(mom.residual_var, 2 * c * c * s2 * s2, rtol=0.01)
+    np.testing.assert_allclose(mom.slope, 0.0, atol=1e-3)  # m/m: against c s = 0.03 m/m at one sigma
+
+
+def test_height_moments_off_the_map_are_flagged():
+    m, lat, lon = _moments_map(lambda n, e: 0.0 * n)
+    assert bool(height_moments(m, lat, lon, 0.0, P_NE).on_map)
+    assert not bool(height_moments(m, lat, lon, 0.0, 100.0 * P_NE).on_map)  # 3.8 sigma of 3 km: off

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tanjax import earth, tan
+from tanjax import earth, tan, terrain
 from tanjax import filter as filt
 from tanjax._linalg import normalised2
 from tanjax.engine._schedule import TruthSample
@@ -98,6 +98,17 @@ def _tercom_sample(method, profile, s: Sample, params):
 _POS_VEL_NE = np.array([0, 1, 3, 4])
 
 
+def _map_height(est, method, params, enabled):
+    """The altitude from the map under the INS position where no height fix was taken: the
+    map's height moments over the filter's N/E covariance, R their remainder plus the map's
+    allowance and error variance (as the height fix's)."""
+    nav = est.nav
+    moments = terrain.height_moments(params.terrain, nav.lat, nav.lon, nav.h, est.P[:2, :2])
+    var = moments.residual_var + method.map_height_sigma_m**2 + method.map_error.variance_m2
+    h_map = moments.mean + params.sensor_height_m
+    return filt.update_map_height(est, h_map, moments.slope, var, params.filter, enabled & moments.on_map)[0]
+
+
 def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     """The TERCOM fix of the profile, N/E or (height_fix) N/E/D, with its sensitivity to the
     velocity error over the profile and to the barometer's scale factor; then the integrity
@@ -123,6 +134,8 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
         fix_used = filt.PositionFix(fix.lat, fix.lon, fix.R + R_scale[:2, :2], None, fix.H_vel[:2], H_err[:2])
         offered = fix.accepted
     est, info = filt.update_position_fix(est, fix_used, params.filter, enabled & offered)
+    if method.map_height_update:
+        est = _map_height(est, method, params, enabled & ~(info.accepted & offered & method.height_fix))
     profile = _correct_profile(profile, est.nav, nav_prior)
     profile, reopen = tan.monitor(profile, fix, method, enabled)
     nu_nu = jnp.outer(fix.offset, fix.offset)

@@ -76,6 +76,14 @@ def position_fix_model(est, fix) -> Linearized:
     return Linearized(residual, H, fix.R, _all(n))
 
 
+def map_height_model(est, h_map, slope, var) -> Linearized:
+    """The altitude of a vehicle on the ground, h_map (the map height under the INS position
+    plus the sensor height), regressed on the N/E position error (see `update_map_height`)."""
+    residual = (h_map - est.nav.h)[None]  # the down offset of the estimate from h_map
+    H = _row({0: slope[0], 1: slope[1], 2: 1.0})
+    return Linearized(residual, H, jnp.reshape(var, (1,)), _all(1))
+
+
 def pseudorange_model(est, meas, params) -> Linearized:
     """GPS pseudoranges, tightly coupled (see `update_pseudoranges`)."""
     nav = est.nav
@@ -141,6 +149,14 @@ def update_position_fix(est, fix, params, enabled):
     residual = NED offset of the estimate from the fix, H = [I 0], with H_vel in the N/E
     velocity columns when given (a fix of a position behind the last one)."""
     return error_update(est, position_fix_model(est, fix), enabled, params)
+
+
+def update_map_height(est, h_map, slope, var, params, enabled):
+    """A land vehicle's altitude from the map without a position fix: the true altitude is
+    h(p) + sensor height at the true position p = p^ - dp_NE, regressed on the prior as
+    h_map + b^T (p - p^) + w (`terrain.height_moments`: b its slope, var the remainder's
+    variance plus the map's), so the residual h_map - h^ = dp_D + b^T dp_NE - w."""
+    return error_update(est, map_height_model(est, h_map, slope, var), enabled, params)
 
 
 def update_pseudoranges(est, meas, params, enabled):

@@ -238,15 +238,13 @@ class TercomConfig:
         },
     )
     likelihood_spread: bool = field(
-        default=False,
+        default=True,
         metadata={
             "doc": "R adds the second moment of the profile's likelihood beyond the best's main lobe (msd "
             "metrics; the gate keeps the lobe's R): a shallow basin whose curvature says metres but whose "
-            "likelihood spans hundreds. Table 2 at 100 tracks, seeds 2-3 / 11 / 12: Terrain 1 low IMU "
-            "82 / 77 / 90 converged at (e/sigma)^2 N 4.26 / 4.47 / 3.33 (off: 78 / 74 / 80 at 5.85 / 8.95 / "
-            "7.37), Terrain 1 high 1.18 / 1.16 / 1.34 (1.23 / 1.21 / 1.44), the other rows unchanged but "
-            "one track without the odometer at seed 2 (99 converged, 8.01 against 0.76): off until a "
-            "1,000-track table decides"
+            "likelihood spans hundreds. Table 2 at 1,000 tracks (the README): Terrain 1 low IMU 844 "
+            "converged at (e/sigma)^2 N 4.12 (off: 800 at 6.47), Terrain 1 high 1.25 (1.40), without the "
+            "odometer 2.01 / 3.42 (2.42 / 3.33), the other rows the same within their noise"
         },
     )
     overlap_inflation: bool = field(
@@ -272,16 +270,24 @@ class TercomConfig:
         default=0.99, metadata={"min": 0.5, "max": 1.0, "doc": "chi-square gate probability (1: no gate)"}
     )
     height_fix: bool = field(default=True, metadata={"doc": "also fix height from the map at the fix"})
+    map_height_update: bool = field(
+        default=True,
+        metadata={
+            "doc": "at an attempt without a height fix, update the height from the map under the INS "
+            "position, regressed over the filter's N/E covariance (terrain.height_moments): on the "
+            "sweep's sigma_T 3 m maps, too smooth for a fix, the high-grade IMU's mean |D| 2.5 -> 0.3 m"
+        },
+    )
     map_height_sigma_m: float = field(
-        default=1.0,
+        default=0.5,
         metadata={
             "min": 0.0,
             "max": 1e3,
-            "doc": "1-sigma of the height fix beyond the fix's own N/E error (g^T R g) and the map "
-            "error model's variance: the bicubic ground minus the bilinear map TERCOM reads, "
-            "0.05-0.42 m rms along the routes measured (README); at 3 m the down sigma was "
-            "twice the error (mean (e/sigma)^2 D 0.3-0.4 on the quickstart and with the "
-            "odometer, 0.6-0.7 at 1 m)",
+            "doc": "1-sigma of the map's height under the vehicle beyond the fix's own N/E error (g^T R g), "
+            "the map-height update's regression and the map error model's variance, in the height fix and "
+            "the map-height update: the bicubic ground minus the bilinear map TERCOM reads, 0.05-0.42 m rms "
+            "along the routes measured (README); at 3 m the down sigma was twice the error (mean (e/sigma)^2 "
+            "D 0.3-0.4); with the map-height update at 1 m Table 2's D 0.39-0.58, at 0.5 m 0.40-0.84",
         },
     )
 
@@ -321,6 +327,7 @@ class TercomConfig:
             reacquire_after=int(self.reacquire_after),
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
             height_fix=bool(self.height_fix),
+            map_height_update=bool(self.map_height_update),
             map_height_sigma_m=float(self.map_height_sigma_m),
             map_error=map_error,
         )
@@ -353,6 +360,7 @@ class TercomParams(NamedTuple):
     reacquire_after: int
     chi2_gate: float
     height_fix: bool
+    map_height_update: bool
     map_height_sigma_m: float
     map_error: terrain.MapErrorModel
 

@@ -13,6 +13,7 @@ from tanjax.terrain._config import (
 )
 from tanjax.terrain._loaders import fill_voids, jacksboro, load_map, load_raster, resample, save_map
 from tanjax.terrain._map import (
+    HeightMoments,
     TerrainMap,
     covers,
     geographic_map,
@@ -21,6 +22,7 @@ from tanjax.terrain._map import (
     grid_coords,
     height,
     height_bicubic,
+    height_moments,
     interpolation_var,
     metric_map,
     windows,
@@ -58,6 +60,7 @@ __all__ = [
     "Roughness",
     "TerrainConfig",
     "TerrainError",
+    "HeightMoments",
     "TerrainMap",
     "bounds_deg",
     "centre_profile",
@@ -74,6 +77,7 @@ __all__ = [
     "grid_coords",
     "height",
     "height_bicubic",
+    "height_moments",
     "interpolation_var",
     "jacksboro",
     "load_file",

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tanjax import earth
+from tanjax._linalg import cholesky2
 
 
 class TerrainMap(NamedTuple):
@@ -163,6 +164,41 @@ def height(m: TerrainMap, lat, lon):
     h = (1 - fr) * ((1 - fc) * p00 + fc * p01) + fr * ((1 - fc) * p10 + fc * p11)
     on_map = on_map & jnp.isfinite(h)
     return jnp.where(on_map, h, jnp.nan), on_map
+
+
+class HeightMoments(NamedTuple):
+    """The map height h(p + delta) under a position known to delta ~ N(0, P) (N/E, m):
+    its mean, the slope b of its statistical linear regression on delta (h ~ mean + b^T
+    delta + w, b = P^-1 cov(delta, h)), the variance of the remainder w (var h - b^T P b),
+    and whether every quadrature point lies on the map."""
+
+    mean: jax.Array  # () m
+    slope: jax.Array  # [2] m/m, N/E
+    residual_var: jax.Array  # () m^2
+    on_map: jax.Array  # () bool
+
+
+def height_moments(m: TerrainMap, lat, lon, h, P, order: int = 7) -> HeightMoments:
+    """`HeightMoments` of the bilinear map at (lat, lon) (rad; h the altitude, m) under the
+    N/E covariance P [2, 2] (m^2) by order x order Gauss-Hermite quadrature on the whitened
+    offset u (delta = L u, P = L L^T): with weights w_ij at nodes u_ij, d = h(p + L u) - mean,
+    mean = sum w h, c = sum w u d (so b = L^-T c and b^T P b = |c|^2), var w = sum w d^2 - |c|^2
+    (exact for heights polynomial in delta to degree 2 order - 1)."""
+    x, wx = np.polynomial.hermite_e.hermegauss(order)
+    u = np.stack(np.meshgrid(x, x, indexing="ij"), -1).reshape(-1, 2)  # [n^2, 2] standard normal nodes
+    w = jnp.asarray(np.outer(wx, wx).ravel() / np.sum(wx) ** 2)
+    L = cholesky2(P + 1e-9 * jnp.eye(2))  # a zero P: every node at the position itself
+    delta = jnp.asarray(u) @ L.T  # [n^2, 2] m
+    dlat, dlon = earth.ne_to_lat_lon(lat, h, delta[:, 0], delta[:, 1])
+    hs, ok = height(m, lat + dlat, lon + dlon)
+    on_map = jnp.all(ok)
+    hs = jnp.where(ok, hs, 0.0)
+    mean = w @ hs
+    d = hs - mean
+    c = (w * d) @ u
+    b = jnp.stack([c[0] / L[0, 0] - L[1, 0] * c[1] / (L[0, 0] * L[1, 1]), c[1] / L[1, 1]])  # L^-T c
+    var = jnp.maximum(w @ (d * d) - c @ c, 0.0)
+    return HeightMoments(mean, b, var, on_map)
 
 
 def _ned_gradient(m: TerrainMap, lat, dh_drow, dh_dcol, on_map):
