@@ -100,10 +100,12 @@ _POS_VEL_NE = np.array([0, 1, 3, 4])
 
 def _map_height(est, method, params, enabled):
     """The altitude from the map under the INS position where no height fix was taken: the
-    map's height moments over the filter's N/E covariance, R their remainder plus the map's
-    allowance and error variance (as the height fix's)."""
+    map's height moments over the filter's N/E covariance widened to `map_height_region_sigmas`
+    k (k^2 P), R their remainder plus the map's allowance and error variance (as the height
+    fix's)."""
     nav = est.nav
-    moments = terrain.height_moments(params.terrain, nav.lat, nav.lon, nav.h, est.P[:2, :2])
+    region = method.map_height_region_sigmas**2 * est.P[:2, :2]
+    moments = terrain.height_moments(params.terrain, nav.lat, nav.lon, nav.h, region)
     var = moments.residual_var + method.map_height_sigma_m**2 + method.map_error.variance_m2
     h_map = moments.mean + params.sensor_height_m
     return filt.update_map_height(est, h_map, moments.slope, var, params.filter, enabled & moments.on_map)[0]

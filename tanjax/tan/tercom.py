@@ -278,6 +278,17 @@ class TercomConfig:
             "sweep's sigma_T 3 m maps, too smooth for a fix, the high-grade IMU's mean |D| 2.5 -> 0.3 m"
         },
     )
+    map_height_region_sigmas: float = field(
+        default=2.0,
+        metadata={
+            "min": 1.0,
+            "max": 10.0,
+            "doc": "the map-height update regresses the map height over the filter's N/E covariance "
+            "widened to this many sigmas: before its first fixes a filter can be a few sigma off, and "
+            "a regression about the wrong place reads a slope that is not there (at 1 sigma 3 of "
+            "1,000 tracks of the quick benchmark lost; at 2 none, Terrain 1 low 99 of 100 converged)",
+        },
+    )
     map_height_sigma_m: float = field(
         default=0.5,
         metadata={
@@ -328,6 +339,7 @@ class TercomConfig:
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
             height_fix=bool(self.height_fix),
             map_height_update=bool(self.map_height_update),
+            map_height_region_sigmas=float(self.map_height_region_sigmas),
             map_height_sigma_m=float(self.map_height_sigma_m),
             map_error=map_error,
         )
@@ -361,6 +373,7 @@ class TercomParams(NamedTuple):
     chi2_gate: float
     height_fix: bool
     map_height_update: bool
+    map_height_region_sigmas: float
     map_height_sigma_m: float
     map_error: terrain.MapErrorModel
 
