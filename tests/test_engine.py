@@ -141,7 +141,7 @@ def test_initial_state_has_the_carried_state_types(small_config, small_truth, me
 
 def test_map_height_bounds_the_down_channel_where_no_fix_is_accepted(small_config):
     """On a map too smooth for TERCOM (sigma_T 3 m: every profile is refused as too smooth)
-    the map's height under the INS, regressed over its N/E covariance, still holds the down
+    the map's height under the INS, regressed over its N/E covariance (widened to 2 sigma), holds the down
     channel, which the barometer alone leaves at its bias (5 m sigma): the down sigma falls
     below 1.5 m, and tells the truth: at the last epoch (e/sigma)^2 over 128 independent
     tracks has mean 1 and standard error sqrt(2 / 128) = 0.125 for an honest filter, so

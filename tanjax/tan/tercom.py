@@ -274,8 +274,9 @@ class TercomConfig:
         default=True,
         metadata={
             "doc": "at an attempt without a height fix, update the height from the map under the INS "
-            "position, regressed over the filter's N/E covariance (terrain.height_moments): on the "
-            "sweep's sigma_T 3 m maps, too smooth for a fix, the high-grade IMU's mean |D| 2.5 -> 0.3 m"
+            "position, regressed over the filter's N/E covariance widened to map_height_region_sigmas "
+            "(terrain.height_moments): on the sweep's sigma_T 3 m maps, too smooth for a fix, the "
+            "high-grade IMU's mean |D| 2.5 -> 0.4 m and 38 -> 100 of 100 tracks converged"
         },
     )
     map_height_region_sigmas: float = field(
@@ -298,7 +299,8 @@ class TercomConfig:
             "the map-height update's regression and the map error model's variance, in the height fix and "
             "the map-height update: the bicubic ground minus the bilinear map TERCOM reads, 0.05-0.42 m rms "
             "along the routes measured (README); at 3 m the down sigma was twice the error (mean (e/sigma)^2 "
-            "D 0.3-0.4); with the map-height update at 1 m Table 2's D 0.39-0.58, at 0.5 m 0.40-0.84",
+            "D 0.3-0.4); with the map-height update (over 1 sigma) at 1 m Table 2's D 0.39-0.58, at 0.5 m "
+            "0.40-0.84; over 2 sigma at 0.5 m 0.41-0.68",
         },
     )
 
