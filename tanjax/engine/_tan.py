@@ -101,12 +101,11 @@ _POS_VEL_NE = np.array([0, 1, 3, 4])
 def _map_height(est, method, params, enabled):
     """The altitude from the map under the INS position where no height fix was taken: the
     map's height moments over the filter's N/E covariance widened to `map_height_region_sigmas`
-    k (k^2 P), R their remainder plus the map's allowance and error variance (as the height
-    fix's)."""
+    k (k^2 P), R their remainder plus the height fix's `map_height_var`."""
     nav = est.nav
     region = method.map_height_region_sigmas**2 * est.P[:2, :2]
     moments = terrain.height_moments(params.terrain, nav.lat, nav.lon, nav.h, region)
-    var = moments.residual_var + method.map_height_sigma_m**2 + method.map_error.variance_m2
+    var = moments.residual_var + method.map_height_var
     h_map = moments.mean + params.sensor_height_m
     return filt.update_map_height(est, h_map, moments.slope, var, params.filter, enabled & moments.on_map)[0]
 
@@ -116,7 +115,8 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     velocity error over the profile and to the barometer's scale factor; then the integrity
     monitor, which re-opens the search (widens the filter's N/E position covariance by nu
     nu^T and its velocity covariance by nu nu^T / T^2, T the profile's span) after a run of
-    fixes refused by the gate or on the window's edge."""
+    fixes refused by the gate or on the window's edge. Where no height fix was taken
+    (`map_height_update`), the altitude from the map under the INS (`_map_height`)."""
     ne = _POS_VEL_NE
     # the barometer's scale factor: the filter's state 18 (its variance zero without
     # baro_bias_state) or, in the 17-state form, white noise of baro_scale_sigma

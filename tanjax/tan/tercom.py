@@ -76,7 +76,7 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    (`_likelihood_spread`): ~0 for a unique minimum, the basin's width for a shallow one
    wider than the lobe, whose curvature alone says metres; the gate (step 5) takes R
    without it, the main lobe's: a little likelihood far off would open it to any fix
-   (off by default: its measured effect is in the option's doc); dN, dE = the cell
+   (on by default: its measured effect is in the option's doc); dN, dE = the cell
    size in metres at the last point; with a
    correlated map error (`map_error`, the terrain config's) plus its effect through the
    gradients, K C K^T (`_map_error_covariance`); R_single is this
@@ -378,6 +378,13 @@ class TercomParams(NamedTuple):
     map_height_region_sigmas: float
     map_height_sigma_m: float
     map_error: terrain.MapErrorModel
+
+    @property
+    def map_height_var(self) -> float:
+        """The map height's variance beyond what a fix or regression knows (m^2): the
+        allowance map_height_sigma_m^2 plus the map error model's variance; the height fix's
+        and the map-height update's."""
+        return self.map_height_sigma_m**2 + self.map_error.variance_m2
 
 
 class Profile(NamedTuple):
@@ -924,7 +931,7 @@ def tercom_fix(
     height_accepted = accepted & ok_along[-1] & p.height_fix
     g_f = jnp.where(height_accepted, g_along[-1], 0.0)
     Rg = R @ g_f
-    var_h = g_f @ Rg + p.map_height_sigma_m**2 + p.map_error.variance_m2
+    var_h = g_f @ Rg + p.map_height_var
     var_h = jnp.where(height_accepted, var_h, _REJECTED_VAR_M2)
     R_ned = jnp.block([[R, -Rg[:, None]], [-Rg[None, :], var_h[None, None]]])
     # residual (INS minus fix, NED) sensitivity to the N/E velocity error: -L for N/E; the
