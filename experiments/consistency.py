@@ -1,6 +1,6 @@
 """Consistency of a config as the engine runs it: converged count, (e/sigma)^2 N/E/D over the
 statistics window for ALL tracks (diverged included), the accepted TERCOM fixes' error
-(mean, its standard error, rms) and their normalised error e^T R^-1 e.
+(mean, its standard error with the tracks as clusters, rms) and their normalised error e^T R^-1 e.
 
     python experiments/consistency.py CONFIG [CONFIG ...] [--tracks N] [--seed S] [--set k=v ...]
 """
@@ -20,6 +20,7 @@ def consistency(res):
     w = metrics.window_mask(res.time_s, res.summary.window_s)
     acc = np.asarray(out.fix_accepted)
     fe = np.asarray(out.fix_err)[acc]  # [m, 2]
+    fix_mean = metrics.fix_error_mean(out.fix_err, acc)
     row = {
         "tracks": res.n_tracks,
         "converged": res.summary.n_converged,
@@ -29,8 +30,8 @@ def consistency(res):
         "reacquired": c.n_reacquired,
         "mean_abs": np.abs(out.pos_err[:, w]).reshape(-1, 3).mean(axis=0),
         "n_fix": len(fe),
-        "fix_mean": fe.mean(axis=0) if len(fe) else np.full(2, np.nan),
-        "fix_se": fe.std(axis=0, ddof=1) / np.sqrt(len(fe)) if len(fe) > 1 else np.full(2, np.nan),
+        "fix_mean": fix_mean.mean_ne_m,
+        "fix_se": fix_mean.se_ne_m,
         "fix_rms": np.sqrt(np.mean(fe**2, axis=0)) if len(fe) else np.full(2, np.nan),
         "fix_attempts": int(np.sum(np.asarray(out.fix_checks)[..., 0])),
     }
@@ -49,7 +50,7 @@ def line(name, r):
 
 HEAD = (
     "| run | converged | mean (e/s)^2 N/E/D | median (e/s)^2 N/E/D | mean abs err N/E/D m (all) | fixes acc/att | "
-    "fix mean err N/E m | fix s.e. N/E | fix rms N/E m | fix NIS | re-acq |"
+    "fix mean err N/E m | fix s.e. (tracks) N/E | fix rms N/E m | fix NIS | re-acq |"
 )
 
 

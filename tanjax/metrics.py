@@ -121,6 +121,37 @@ def consistency(pos_err, pos_sigma, time_s, window_s, fix_accepted, fix_nis, fix
     )
 
 
+class FixErrorMean(NamedTuple):
+    """The mean error of the accepted fixes and its standard error, the tracks as clusters."""
+
+    mean_ne_m: np.ndarray  # [2] mean fix error N/E (fix minus truth, m); NaN: no fix
+    se_ne_m: np.ndarray  # [2] its standard error (NaN with fewer than two tracks with fixes)
+    n_fixes: int
+    n_tracks: int  # tracks with at least one accepted fix
+
+
+def fix_error_mean(fix_err, fix_accepted) -> FixErrorMean:
+    """Mean of the accepted fixes' errors fix_err [n, B, 2] (mask fix_accepted [n, B]) and its
+    cluster-robust standard error over the tracks: the fixes of one track share its INS errors
+    and, half-overlapping, their samples (successive fixes correlated), so the independent-fix
+    form s / sqrt(M) understates it; the tracks are independent draws, so
+
+        se^2 = c / (c - 1) sum_i (sum_j (e_ij - m))^2 / M^2
+
+    (c tracks with fixes, M fixes, m their mean): s^2 / M with one fix per track, the standard
+    error of the c track means when each track repeats one error."""
+    acc = np.asarray(fix_accepted, bool)
+    e = np.where(acc[..., None], np.asarray(fix_err, float), 0.0)
+    n_fixes, per_track = int(acc.sum()), acc.sum(axis=1)
+    c = int((per_track > 0).sum())
+    if n_fixes == 0:
+        return FixErrorMean(np.full(2, np.nan), np.full(2, np.nan), 0, 0)
+    m = e.sum(axis=(0, 1)) / n_fixes
+    cluster = e.sum(axis=1) - per_track[:, None] * m  # [n, 2] sum_j (e_ij - m) per track
+    se = np.sqrt(c / (c - 1) * (cluster**2).sum(axis=0)) / n_fixes if c > 1 else np.full(2, np.nan)
+    return FixErrorMean(m, se, n_fixes, c)
+
+
 class PosteriorEfficiency(NamedTuple):
     """A terrain-aiding method's own posterior (the point-mass filter's, before its
     hand-over) against the bound at its fix attempts: N/E (m)."""

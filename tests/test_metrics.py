@@ -43,3 +43,26 @@ def test_cep_quantiles():
 def test_empty_window_is_an_error():
     with pytest.raises(ValueError, match="holds no output epoch"):
         metrics.track_stats(np.zeros((1, 3, 3)), np.array([1.0, 2.0, 3.0]), (5.0, 6.0))
+
+
+def test_fix_error_mean_takes_the_tracks_as_clusters():
+    """Exact identities of the cluster-robust standard error: one fix per track gives the
+    ordinary s / sqrt(M); a track that repeats one error k times counts as one draw (the
+    standard error of the track means, not of the k-fold fixes); rejected slots (NaN errors)
+    are left out."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.5, 2.0, (40, 2))
+    one = metrics.fix_error_mean(x[:, None, :], np.ones((40, 1), bool))
+    np.testing.assert_allclose(one.mean_ne_m, x.mean(axis=0))
+    np.testing.assert_allclose(one.se_ne_m, x.std(axis=0, ddof=1) / np.sqrt(40))
+    k = 5
+    repeated = np.repeat(x[:, None, :], k, axis=1)
+    accepted = np.ones((40, k), bool)
+    accepted[:, -1] = False  # the last slot rejected everywhere: k - 1 fixes a track
+    repeated[:, -1] = np.nan
+    many = metrics.fix_error_mean(repeated, accepted)
+    assert (many.n_fixes, many.n_tracks) == (40 * (k - 1), 40)
+    np.testing.assert_allclose(many.mean_ne_m, x.mean(axis=0))
+    np.testing.assert_allclose(many.se_ne_m, one.se_ne_m)  # not one.se / sqrt(k - 1)
+    none = metrics.fix_error_mean(np.full((3, 2, 2), np.nan), np.zeros((3, 2), bool))
+    assert none.n_fixes == 0 and np.all(np.isnan(none.mean_ne_m))

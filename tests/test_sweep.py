@@ -226,9 +226,12 @@ def test_sweep_points_equal_single_runs(swept, singles):
 
     Not bitwise: the point-batched program is a separate XLA compilation whose fusions and
     batched 17x17 products round differently in the last bits (we measured <= 4e-13 m on
-    errors of ~50 m, ~20 ulp), and the closed filter loop carries that round-off along.
-    rtol 1e-9 is four orders above it and far below any modelling change; the discrete
-    outcomes (accepted TERCOM fixes, convergence) must agree exactly.
+    errors of ~50 m, ~20 ulp), and the closed filter loop carries that round-off along; a
+    TERCOM fix's Gauss-Newton solve amplifies its profile heights' last-bit differences by its
+    condition (~1e4: 3e-13 -> 1.1e-9 m at one fix, <= 2.3e-9 m measured over the four points,
+    since the heights are mapped at the fix with the filter's barometer estimate). atol 1e-6 m
+    (1 um) is ~400 times that and far below any modelling change (mm); the discrete outcomes
+    (accepted TERCOM fixes, convergence) must agree exactly.
     """
     axes, rows = sweep.read_index(swept)
     assert axes == ["imu.grade", "terrain.sigma_t_m"] and [r["point"] for r in rows] == ["p000", "p001", "p002", "p003"]
@@ -237,9 +240,9 @@ def test_sweep_points_equal_single_runs(swept, singles):
         res = io.read_results(swept / row["file"])
         assert res.config_text == single.config.text and res.seed == single.seed
         for name in SERIES:
-            np.testing.assert_allclose(getattr(res, name), getattr(single.output, name), rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(getattr(res, name), getattr(single.output, name), rtol=1e-9, atol=1e-6)
         np.testing.assert_array_equal(res.fix_accepted, single.output.fix_accepted)
-        np.testing.assert_allclose(res.fix_err, single.output.fix_err, rtol=1e-9, atol=1e-9)  # NaN where no fix
+        np.testing.assert_allclose(res.fix_err, single.output.fix_err, rtol=1e-9, atol=1e-6)  # NaN where no fix
         np.testing.assert_array_equal(res.converged, single.stats.converged)
         accepted += int(res.fix_accepted.sum())
         s = single.summary

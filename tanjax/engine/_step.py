@@ -189,12 +189,6 @@ def _aid_gps(est, gps, inputs: EpochInputs, key, params: Params, shape):
     return est, gps
 
 
-def _ground(est, h_baro, params: Params):
-    """The terrain height under the vehicle: the baro reading, its lag and estimated error
-    removed (`filt.baro_altitude`), minus the sensor height."""
-    return filt.baro_altitude(est, h_baro) - params.sensor_height_m
-
-
 def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: Params, shape: EpochShape, method):
     """One filter epoch of one track: strapdown, predict, then each aid at the epoch end,
     the terrain-aiding method (`method`, its static parameters) last."""
@@ -209,8 +203,15 @@ def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: 
         est, gps = _aid_gps(est, gps, inputs, keys.gps, params, shape)
     tan_state = state.tan
     if shape.terrain:
-        sample = Sample(state.estimate, predicted, est, _ground(est, h_baro, params), inputs.aids.terrain_sample,
-                        shape.dt_epoch)  # fmt: skip
+        sample = Sample(
+            start=state.estimate,
+            predicted=predicted,
+            estimate=est,
+            ground=filt.baro_altitude(est, h_baro) - params.sensor_height_m,
+            reading=h_baro - est.baro.lag,
+            on=inputs.aids.terrain_sample,
+            dt=shape.dt_epoch,
+        )
         tan_state, est = method_of(method).sample(method, tan_state, sample, params)
     return TrackState(est, SensorStates(imu=imu, baro=baro, odometer=odometer, gps=gps), tan_state)
 

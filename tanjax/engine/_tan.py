@@ -34,7 +34,10 @@ class Sample(NamedTuple):
     start: filt.Estimate  # at the epoch's start
     predicted: filt.Estimate  # after the strapdown and the covariance prediction
     estimate: filt.Estimate  # after the other aids
-    ground: jax.Array  # the terrain height under the vehicle (m): baro, lag removed, minus sensor height
+    ground: (
+        jax.Array
+    )  # the terrain height under the vehicle (m): `reading`, its estimated error removed, minus sensor height
+    reading: jax.Array  # the barometer's reading, its lag removed (m)
     on: jax.Array  # bool: a terrain sample is taken at this epoch
     dt: float  # the epoch (s)
 
@@ -87,15 +90,32 @@ def _correct_profile(profile, nav, prior):
 
 def _tercom_sample(method, profile, s: Sample, params):
     """Keep the stored profile consistent with the corrected INS (the epoch's aids moved it
-    from the predicted one), then push the terrain sample under the vehicle."""
+    from the predicted one), then push the terrain sample under the vehicle as the
+    barometer's lag-free reading: each fix maps the stored readings to terrain heights with
+    the filter's barometer estimate of its own time (`_laid_heights`), so a correction of the
+    bias or scale factor between two samples leaves no step in the profile."""
     est = s.estimate
     profile = _correct_profile(tan.profile_age(profile, s.dt), est.nav, s.predicted.nav)
-    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, s.ground)
+    pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, s.reading)
     return _where(s.on, pushed, profile), est
 
 
 # position and velocity N/E: the fix's misregistration (NumPy: importing tanjax starts no backend)
 _POS_VEL_NE = np.array([0, 1, 3, 4])
+
+
+def _laid_heights(profile, est, params):
+    """The stored profile (barometer readings, `_tercom_sample`) as terrain heights under the
+    filter's current barometer bias and scale factor: h_k = (r_k - b^) / (1 + s^) - sensor
+    height. The heights the samples had when laid carried the estimate of their own time,
+    which steps at every update that corrects it: on the sweep's sigma_T 10 m map (navigation
+    grade, the barometer's bias alone, 400 tracks) that gave the accepted fixes a mean E error
+    of -0.97 +- 0.20 m, this -0.00 +- 0.18 m."""
+    gain = 1.0 + est.baro.scale
+    # the sensor height in the offset and the division last: (r - b) / g - s rounded differently
+    # in programs of different batch sizes (not bit for bit across chunk sizes: tests/test_engine.py)
+    heights = (profile.h_meas - (est.baro.bias + params.sensor_height_m * gain)) / gain
+    return profile._replace(h_meas=heights)
 
 
 def _map_height(est, method, params, enabled):
@@ -122,7 +142,8 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     # baro_bias_state) or, in the 17-state form, white noise of baro_scale_sigma
     white_scale = params.filter.baro_scale_sigma**2
     scale_var = est.P[filt.BARO_SCALE, filt.BARO_SCALE][0, 0] + white_scale
-    fix = tan.tercom_fix(params.terrain, profile, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var)
+    laid = _laid_heights(profile, est, params)
+    fix = tan.tercom_fix(params.terrain, laid, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var)
     nav_prior = est.nav
     H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)  # the acceleration misregistration
     H_err = H_err.at[:, filt.BARO_SCALE].add(fix.H_scale[:, None])

@@ -44,8 +44,9 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    Also: the profile is full; the INS-indicated profile is on the map; the best is not on
    the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
-3. Sub-cell refinement: Gauss-Newton on the continuous bilinear-map least-squares
-   criterion (demeaned when the metric is), from the best whole-cell shift s0 (and the
+3. Sub-cell refinement: Gauss-Newton on the continuous least-squares criterion of the
+   bilinear map, or with `refine_surface` of its bicubic surface, the one the simulated
+   ground is (demeaned when the metric is), from the best whole-cell shift s0 (and the
    drift d0 = -q / L of its hypothesis, s0 moved to match the segments' centres), over the
    shift s and, with `fit_drift`, the profile's drift d (point k, Delta_k samples before
    the last, sits at x_k + s - Delta_k d: the INS velocity error over the profile, which
@@ -124,6 +125,7 @@ from tanjax import earth, terrain
 from tanjax._linalg import eig_min2, inv2, normalised2
 
 METRICS = ("mad", "msd", "mad_demeaned", "msd_demeaned")
+SURFACES = ("bilinear", "bicubic")
 _GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete in 2-3 steps
 _METRIC_RESOLUTION_M = 1e-3  # metric differences below 1 mm are rounding: two exact matches tie
 _REJECTED_VAR_M2 = 1e12  # R of a rejected fix: even an unmasked update would be negligible
@@ -247,6 +249,19 @@ class TercomConfig:
             "odometer 2.01 / 3.42 (2.42 / 3.33), the other rows the same within their noise"
         },
     )
+    refine_surface: str = field(
+        default="bilinear",
+        metadata={
+            "choices": SURFACES,
+            "doc": "the map surface of the sub-cell refinement and the rivals' residuals (the whole-cell search "
+            "is bilinear): bicubic is the Catmull-Rom surface the simulated ground is. On the sweep's roughest "
+            "map (sigma_T 100 m, navigation grade, 400 tracks, ~4,390 fixes) the accepted fixes' mean N error "
+            "is -0.26 +- 0.02 m bilinear, +0.01 +- 0.02 m bicubic; but on Terrain 1 with the low-grade IMU "
+            "(100 tracks, seeds 3 / 11 / 12) bicubic leaves the filter more confident in N, mean (e/sigma)^2 "
+            "3.55 / 4.03 / 2.31 against 2.23 / 1.93 / 1.99: the bilinear default until that row's fixes are "
+            "honest without the representation error's help",
+        },
+    )
     overlap_inflation: bool = field(
         default=True,
         metadata={
@@ -336,6 +351,7 @@ class TercomConfig:
             drift_segments=self.drift_segments,
             residual_correlation=bool(self.residual_correlation),
             likelihood_spread=bool(self.likelihood_spread),
+            refine_bicubic=self.refine_surface == "bicubic",
             overlap_inflation=bool(self.overlap_inflation),
             reacquire_after=int(self.reacquire_after),
             chi2_gate=math.inf if p >= 1.0 else -2.0 * math.log1p(-p),
@@ -370,6 +386,7 @@ class TercomParams(NamedTuple):
     drift_segments: int
     residual_correlation: bool
     likelihood_spread: bool
+    refine_bicubic: bool
     overlap_inflation: bool
     reacquire_after: int
     chi2_gate: float
@@ -389,9 +406,10 @@ class TercomParams(NamedTuple):
 
 class Profile(NamedTuple):
     """Ring buffer of the last N samples: INS-indicated lat, lon (rad), measured terrain
-    height (m), age (s since the sample was laid); count = samples pushed so far (the next
-    goes to count % N); misses = the run of fixes that passed every check but the gate
-    (`monitor`)."""
+    height (m; the engine stores the barometer's lag-free reading and hands `tercom_fix` the
+    heights under its current estimate), age (s since the sample was laid); count = samples
+    pushed so far (the next goes to count % N); misses = the run of fixes that passed every
+    check but the gate (`monitor`)."""
 
     lat: jax.Array
     lon: jax.Array
@@ -607,12 +625,16 @@ def _covariance(sigma_ne_m):
     return jnp.diag(s * s) if s.ndim == 1 else s
 
 
-def _map_along(terrain_map, lat, lon, shift):
+def _map_along(terrain_map, lat, lon, shift, bicubic=False):
     """Map heights [N], gradients [N,2] (m/m, N/E) and on-map flags of the profile shifted by
-    `shift` (cells, [2] for all points or [N, 2] per point)."""
+    `shift` (cells, [2] for all points or [N, 2] per point), on the bilinear or the bicubic
+    surface."""
     plat, plon = lat + shift[..., 0] * terrain_map.dlat, lon + shift[..., 1] * terrain_map.dlon
-    h, ok = terrain.height(terrain_map, plat, plon)
-    g, _ = terrain.gradient(terrain_map, plat, plon)
+    height, gradient = (
+        (terrain.height_bicubic, terrain.gradient_bicubic) if bicubic else (terrain.height, terrain.gradient)
+    )
+    h, ok = height(terrain_map, plat, plon)
+    g, _ = gradient(terrain_map, plat, plon)
     return h, g, ok
 
 
@@ -831,7 +853,7 @@ def tercom_fix(
         drift_prior_info = jnp.where(jnp.all(jnp.isfinite(drift_prior_info)), drift_prior_info, 0.0)
 
     def linearise(x):
-        h, g, ok = _map_along(terrain_map, lat, lon, x[:2] - delta[:, None] * x[2:])
+        h, g, ok = _map_along(terrain_map, lat, lon, x[:2] - delta[:, None] * x[2:], p.refine_bicubic)
         r = centre(h_meas - h)
         if not p.fit_drift:
             return r, _normal(centre(g)), (h, g, ok)
@@ -900,7 +922,7 @@ def tercom_fix(
 
     def laid(cell_ij):
         s_q, d_q = _hypothesis_start(q_best[cell_ij[0], cell_ij[1]], shifts[cell_ij], seg)
-        h, _, _ = _map_along(terrain_map, lat, lon, s_q - delta[:, None] * d_q)
+        h, _, _ = _map_along(terrain_map, lat, lon, s_q - delta[:, None] * d_q, p.refine_bicubic)
         return centre(h_meas - h)
 
     d_laid = jax.vmap(laid)(cells)
