@@ -172,3 +172,33 @@ def test_tercom_north_east_fix_without_the_map_height(small_config, small_truth)
     ne, without = _run(cfg, small_truth), _run(off, small_truth)
     assert ne.output.fix_accepted.sum() >= 6
     assert ne.stats.final_horizontal_m.mean() < without.stats.final_horizontal_m.mean()
+
+
+def test_tercom_profile_is_laid_with_the_current_barometer_estimate():
+    """The engine keeps TERCOM's samples as the barometer's lag-free readings and maps them
+    at the fix with the estimate of that time (`_laid_heights`): each height is the filter's
+    own `baro_altitude` of its reading under the current estimate, less the sensor height (to
+    round-off, 1e-12 m on heights of ~300 m), so a bias correction between two samples moves
+    every sample alike (no step inside the profile for the match to fit)."""
+    from types import SimpleNamespace
+
+    from tanjax import filter as filt
+    from tanjax import tan
+    from tanjax.engine._tan import _laid_heights
+
+    params = SimpleNamespace(sensor_height_m=1.5)
+    n = 16
+    readings = 300.0 + 20.0 * np.sin(np.arange(n) / 3.0)
+    profile = tan.profile_init(tan.TercomConfig(profile_length=n).params())
+    for r in readings:
+        profile = tan.profile_push(profile, 0.7, 0.5, r)
+
+    def estimate(bias, scale, lag=0.4):
+        return SimpleNamespace(baro=filt.BaroEstimate(*map(np.asarray, (lag, bias, scale, 300.0))))
+
+    before, after = estimate(1.0, 0.004), estimate(3.0, 0.004)
+    laid = np.asarray(_laid_heights(profile, after, params).h_meas)
+    expected = np.asarray(filt.baro_altitude(after, profile.h_meas + 0.4)) - 1.5
+    np.testing.assert_allclose(laid, expected, rtol=0, atol=1e-12)
+    step = laid - np.asarray(_laid_heights(profile, before, params).h_meas)
+    np.testing.assert_allclose(step, -2.0 / 1.004, rtol=0, atol=1e-12)  # uniform: no step inside
