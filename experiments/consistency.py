@@ -29,7 +29,7 @@ def consistency(res):
         "fix_nis": c.fix_nis,
         "reacquired": c.n_reacquired,
         "mean_abs": np.abs(out.pos_err[:, w]).reshape(-1, 3).mean(axis=0),
-        "n_fix": len(fe),
+        "n_fix": fix_mean.n_fixes,
         "fix_mean": fix_mean.mean_ne_m,
         "fix_se": fix_mean.se_ne_m,
         "fix_rms": np.sqrt(np.mean(fe**2, axis=0)) if len(fe) else np.full(2, np.nan),

@@ -34,9 +34,7 @@ class Sample(NamedTuple):
     start: filt.Estimate  # at the epoch's start
     predicted: filt.Estimate  # after the strapdown and the covariance prediction
     estimate: filt.Estimate  # after the other aids
-    ground: (
-        jax.Array
-    )  # the terrain height under the vehicle (m): `reading`, its estimated error removed, minus sensor height
+    ground: jax.Array  # the terrain height under the vehicle (m): `reading`, less its error, less sensor height
     reading: jax.Array  # the barometer's reading, its lag removed (m)
     on: jax.Array  # bool: a terrain sample is taken at this epoch
     dt: float  # the epoch (s)
@@ -92,8 +90,8 @@ def _tercom_sample(method, profile, s: Sample, params):
     """Keep the stored profile consistent with the corrected INS (the epoch's aids moved it
     from the predicted one), then push the terrain sample under the vehicle as the
     barometer's lag-free reading: each fix maps the stored readings to terrain heights with
-    the filter's barometer estimate of its own time (`_laid_heights`), so a correction of the
-    bias or scale factor between two samples leaves no step in the profile."""
+    the filter's barometer estimate at the fix (`_laid_heights`), so a correction of the bias
+    or scale factor between two samples leaves no step in the profile."""
     est = s.estimate
     profile = _correct_profile(tan.profile_age(profile, s.dt), est.nav, s.predicted.nav)
     pushed = tan.profile_push(profile, est.nav.lat, est.nav.lon, s.reading)
