@@ -23,6 +23,7 @@ from tanjax.config import apply_overrides, from_dict
 # drifting Table 2 rows honest) and frequent hand-overs.
 PMF_AT_THE_BOUND = [
     "tan.method=pmf",
+    "pmf.grid_points=64",  # over the 30 m span floor: 0.94 m cells, as measured below
     "pmf.span_floor_m=30.0",
     "pmf.map_height_sigma_m=0.0",
     "tercom.fix_interval_samples=4",

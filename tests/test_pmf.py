@@ -303,6 +303,44 @@ def grid_error(state, ins_lat, ins_lon, truth_ne):
     return np.asarray(pmf_moments(state).mean) + centre - truth_ne
 
 
+def np_resample(x, axis, shift, s_old, s_new):
+    """NumPy reference of the regrid's resampling along one axis, point by point: refining,
+    each new point's density interpolated linearly between the old points around it (times
+    s_new / s_old, mass per point); coarsening, each old point's mass split linearly between
+    the two new points around it. Nothing from beyond the old grid, nothing kept off the new."""
+    n = x.shape[axis]
+    rows = np.moveaxis(np.asarray(x), axis, 0)
+    out = np.zeros_like(rows)
+    old = (np.arange(n) - n // 2) * s_old
+    new = shift + (np.arange(n) - n // 2) * s_new
+    for i in range(n):
+        for j in range(n):
+            if s_new > s_old:  # splat old j onto the new points around it
+                u = (old[j] - new[0]) / s_new
+                w = 1.0 - abs(u - i)
+            else:  # interpolate new i from the old points around it
+                u = (new[i] - old[0]) / s_old
+                w = (1.0 - abs(u - j)) * s_new / s_old
+            if w > 0.0:
+                out[i] += w * rows[j]
+    return np.moveaxis(out, 0, axis)
+
+
+@pytest.mark.parametrize(("s_old", "s_new", "shift"), [(4.0, 3.0, 5.3), (3.0, 4.5, -7.9), (4.0, 4.0, 8.0)])
+def test_regrid_resampling_matches_numpy(s_old, s_new, shift):
+    """The regrid's resampling matrix, applied as `pmf_regrid` applies it (one product per
+    axis over the three channels), against the point-by-point NumPy reference: refining,
+    coarsening and a whole-cell shift, along both axes. Each output is a sum of at most two
+    products, in float64 to round-off (1e-14 relative, 1e-15 absolute on values of order 1)."""
+    from tanjax.tan.pmf import _resample_matrix
+
+    x = np.random.default_rng(3).random((3, 12, 12))
+    W = np.asarray(_resample_matrix(12, shift, s_old, s_new))
+    rows, cols = np.einsum("ik,ckj->cij", W, x), np.einsum("jk,cik->cij", W, x)
+    np.testing.assert_allclose(rows, np_resample(x, 1, shift, s_old, s_new), rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(cols, np_resample(x, 2, shift, s_old, s_new), rtol=1e-14, atol=1e-15)
+
+
 def test_regrid_accounts_for_the_mass_outside():
     """A regrid that moves the grid 140 m west leaves a 0.3 mass outside: it becomes the
     uniform floor (lost_mass counts it), the rest is copied exactly (whole-cell shift)."""

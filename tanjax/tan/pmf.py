@@ -94,7 +94,17 @@ _TINY = 1e-300  # guards the division of blurred moments by a mass that underflo
 class PmfConfig:
     """The `[pmf]` section."""
 
-    grid_points: int = field(default=64, metadata={"min": 8, "max": 512, "doc": "grid points n per axis"})
+    grid_points: int = field(
+        default=128,
+        metadata={
+            "min": 8,
+            "max": 512,
+            "doc": "grid points n per axis; the spacing must resolve the map's posts over the span: without the "
+            "odometer the prior sigma reaches ~300 m (+-1.5 km at 5 sigma), where 64 points (47 m, coarser than "
+            "the 30 m posts) left 8 of 100 tracks of Table 2's row without a unimodal posterior, never handed "
+            "over, diverged (96 points: 2, E (e/sigma)^2 2.66; 128: none, 0.66 / 0.61)",
+        },
+    )
     span_sigma_k: float = field(
         default=5.0, metadata={"min": 1.0, "max": 20.0, "doc": "the grid spans +-k sigma of the position covariance"}
     )
