@@ -101,8 +101,10 @@ class PmfConfig:
             "max": 512,
             "doc": "grid points n per axis; the spacing must resolve the map's posts over the span: without the "
             "odometer the prior sigma reaches ~300 m (+-1.5 km at 5 sigma), where 64 points (47 m, coarser than "
-            "the 30 m posts) left 8 of 100 tracks of Table 2's row without a unimodal posterior, never handed "
-            "over, diverged (96 points: 2, E (e/sigma)^2 2.66; 128: none, 0.66 / 0.61)",
+            "the 30 m posts) left 8 of 100 tracks of Table 2's row without a fix (posteriors not unimodal, or "
+            "locked km off and gated out), diverged (96 points: 2, E (e/sigma)^2 2.66; 128: none, 0.66 / 0.61; "
+            "990 of 1,000; at seeds 11 / 12 98 / 99 of 100: past a prior sigma of ~380 m 128 points space wider "
+            "than the posts again)",
         },
     )
     span_sigma_k: float = field(
