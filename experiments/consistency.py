@@ -6,11 +6,12 @@ statistics window for ALL tracks (diverged included), the accepted TERCOM fixes'
 """
 
 import argparse
+import sys
 
 import numpy as np
 
 import tanjax
-from tanjax import engine, metrics, report
+from tanjax import cli, engine, metrics, report
 
 
 def consistency(res):
@@ -62,14 +63,14 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], dest="overrides")
     ap.add_argument("--name", default="")
     args = ap.parse_args(argv)
+    configs = [(path, tanjax.load_config(path, overrides=args.overrides)) for path in args.configs]
     print(HEAD)
     print("|" + "---|" * (HEAD.count("|") - 1))
-    for path in args.configs:
-        cfg = tanjax.load_config(path, overrides=args.overrides)
+    for path, cfg in configs:
         res = engine.run(cfg, n_tracks=args.tracks, seed=args.seed)
         name = (args.name + " " if args.name else "") + path.rsplit("/", 1)[-1].removesuffix(".toml")
         print(line(name + (f" s{args.seed}" if args.seed is not None else ""), consistency(res)), flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.exit_status(main, "consistency.py"))

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import tanjax
-from tanjax import io, report
+from tanjax import cli, io, report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,20 +78,27 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     methods = args.method.split(",")
+    cases = args.cases.split(",")
+    unknown = [c for c in cases if c not in PAPER]
+    if unknown:
+        raise cli.UsageError(f"--cases: {unknown[0]!r} is not a Table 2 case (one of {', '.join(PAPER)})")
+    # every config read before the first run: bad input writes nothing
+    configs = [
+        (name, method, tanjax.load_config(Path(args.configs) / f"{name}.toml", [f"tan.method={method}", *args.set]))
+        for name in cases
+        for method in methods
+    ]
     rows, files = [], []
-    for name in args.cases.split(","):
-        for method in methods:
-            overrides = [f"tan.method={method}", *args.set]
-            cfg = tanjax.load_config(Path(args.configs) / f"{name}.toml", overrides)
-            n = args.tracks or cfg.monte_carlo.n_tracks
-            path = out / (f"{name}.h5" if methods == ["tercom"] else f"{name}_{method}.h5")
-            world = tanjax.simulate_truth(cfg)
-            with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
-                res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
-                writer.finish(res)
-            print(f"{name} ({method}): {res.summary.n_converged}/{n} converged", file=sys.stderr)
-            rows.append((name, method, res.summary, report.consistency_of(io.read_results(path))))
-            files.append(path)
+    for name, method, cfg in configs:
+        n = args.tracks or cfg.monte_carlo.n_tracks
+        path = out / (f"{name}.h5" if methods == ["tercom"] else f"{name}_{method}.h5")
+        world = tanjax.simulate_truth(cfg)
+        with io.ResultsWriter(path, cfg, n, cfg.monte_carlo.seed) as writer:
+            res = tanjax.run(cfg, world, n_tracks=n, writer=writer, keep_output=False, progress=True)
+            writer.finish(res)
+        print(f"{name} ({method}): {res.summary.n_converged}/{n} converged", file=sys.stderr)
+        rows.append((name, method, res.summary, report.consistency_of(io.read_results(path))))
+        files.append(path)
     table = comparison(rows)
     print(table)
     (out / "table2.md").write_text(
@@ -105,4 +112,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.exit_status(main, "table2.py"))

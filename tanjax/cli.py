@@ -249,14 +249,21 @@ def parser():
     return ap
 
 
+def exit_status(command, prog="tanjax"):
+    """command()'s exit status; the one place where bad input (an InputError) becomes one
+    line `PROG: error: ...` on stderr and exit status 2 (the experiments' scripts call it too)."""
+    try:
+        return command()
+    except InputError as e:
+        print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
 def main(argv=None):
-    """Run a command; the one place where bad input becomes `tanjax: error: ...`, exit 2."""
+    """Run a command: bad input is one `tanjax: error: ...` line and exit 2 (`exit_status`)."""
     args = parser().parse_args(argv)
     try:
-        return args.func(args)
-    except InputError as e:
-        print(f"tanjax: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return exit_status(lambda: args.func(args))
     except KeyboardInterrupt:
         print("tanjax: interrupted (a run continues with --resume from its last completed chunk)", file=sys.stderr)
         return 130

@@ -1,6 +1,9 @@
 """The command line as a user meets it: a run to a results file, the report, and bad
 input as one line on stderr, exit status 2, nothing written."""
 
+import functools
+import importlib.util
+import shutil
 from pathlib import Path
 
 import pytest
@@ -152,3 +155,50 @@ def test_a_run_shorter_than_one_fix_interval_is_one_line(small_config_path, tmp_
         "scenario.duration_s = 10: shorter than one TERCOM fix interval (16 s: tercom.fix_interval_samples = 16)"
     )
     assert list(tmp_path.iterdir()) == []
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_experiment_scripts_refuse_bad_input_in_one_line_and_write_nothing(tmp_path, capsys):
+    """experiments/table2.py and consistency.py read every config before their first run: a bad
+    case name or a bad second config is one `SCRIPT: error:` line, exit status 2, no results."""
+    table2, consistency = _script("table2"), _script("consistency")
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    shutil.copy(ROOT / "configs" / "table2" / "with_odometer.toml", configs)
+    (configs / "without_odometer.toml").write_text("[tercom]\nprofile_length = -3\n")
+    out = tmp_path / "out"
+    runs = [
+        (table2.main, "table2.py", ["--cases", "nope", "--out", str(out)], "'nope'"),
+        (
+            table2.main,
+            "table2.py",
+            [
+                "--configs",
+                str(configs),
+                "--cases",
+                "with_odometer,without_odometer",
+                "--tracks",
+                "2",
+                "--out",
+                str(out),
+            ],
+            "profile_length",
+        ),
+        (
+            consistency.main,
+            "consistency.py",
+            [str(configs / "with_odometer.toml"), str(tmp_path / "no.toml")],
+            "no.toml",
+        ),
+    ]
+    for main, prog, argv, needle in runs:
+        assert cli.exit_status(functools.partial(main, argv), prog) == cli.EXIT_BAD_INPUT
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"{prog}: error: ") and needle in err[0], err
+        assert not out.exists()

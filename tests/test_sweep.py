@@ -228,9 +228,12 @@ def test_sweep_points_equal_single_runs(swept, singles):
     batched 17x17 products round differently in the last bits (we measured <= 4e-13 m on
     errors of ~50 m, ~20 ulp), and the closed filter loop carries that round-off along; a
     TERCOM fix's Gauss-Newton solve amplifies its profile heights' last-bit differences by its
-    condition (~1e4: 3e-13 -> 1.1e-9 m at one fix, <= 2.3e-9 m measured over the four points,
-    since the heights are mapped at the fix with the filter's barometer estimate). atol 1e-6 m
-    (1 um) is ~400 times that and far below any modelling change (mm); the discrete outcomes
+    condition (~1e4: 3e-13 -> 1.1e-9 m at one fix, since the heights are mapped at the fix with
+    the filter's barometer estimate), and the updates after it carry the covariance's relative
+    1e-11 differences into the estimate. Measured over the four points (the largest
+    difference of any series): 1.4e-9 m (pos_err, the sigma_T 30 m map with the high-grade
+    IMU), 1.1e-9 m for a fix's error, at most 2.3e-9 m at earlier commits. atol 1e-8 m is 4
+    times the largest of these and far below any modelling change (mm); the discrete outcomes
     (accepted TERCOM fixes, convergence) must agree exactly.
     """
     axes, rows = sweep.read_index(swept)
@@ -240,9 +243,9 @@ def test_sweep_points_equal_single_runs(swept, singles):
         res = io.read_results(swept / row["file"])
         assert res.config_text == single.config.text and res.seed == single.seed
         for name in SERIES:
-            np.testing.assert_allclose(getattr(res, name), getattr(single.output, name), rtol=1e-9, atol=1e-6)
+            np.testing.assert_allclose(getattr(res, name), getattr(single.output, name), rtol=1e-9, atol=1e-8)
         np.testing.assert_array_equal(res.fix_accepted, single.output.fix_accepted)
-        np.testing.assert_allclose(res.fix_err, single.output.fix_err, rtol=1e-9, atol=1e-6)  # NaN where no fix
+        np.testing.assert_allclose(res.fix_err, single.output.fix_err, rtol=1e-9, atol=1e-8)  # NaN where no fix
         np.testing.assert_array_equal(res.converged, single.stats.converged)
         accepted += int(res.fix_accepted.sum())
         s = single.summary
