@@ -861,6 +861,25 @@ def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lob
     assert np.abs(spread(sharp, 1.0, far, centre)).max() < 1e-12
 
 
+def test_least_entries_are_top_k_of_the_negated():
+    """`_least` (the rivals' selection) is lax.top_k(-x, k) exactly: values and indices, equal
+    values in index order, on a random window with ties and +inf (non-minima) cells, one
+    finite entry fewer than k, and all +inf; and it is NumPy's stable argsort."""
+    from tanjax.tan.tercom import _least
+
+    rng = np.random.default_rng(5)
+    x = np.round(rng.random(41 * 41), 2)  # ~100 cells per value: ties everywhere
+    x[rng.random(x.size) < 0.7] = np.inf
+    few = np.full(41 * 41, np.inf)
+    few[[900, 3, 77]] = [2.0, 1.0, 2.0]
+    for case in (x, few, np.full(41 * 41, np.inf)):
+        values, idx = jax.jit(_least, static_argnums=1)(jnp.asarray(case), 8)
+        neg, ref = jax.lax.top_k(-jnp.asarray(case), 8)
+        np.testing.assert_array_equal(np.asarray(idx), np.asarray(ref))
+        np.testing.assert_array_equal(np.asarray(values), -np.asarray(neg))
+        np.testing.assert_array_equal(np.asarray(idx), np.argsort(case, kind="stable")[:8])
+
+
 def test_likelihood_spread_leaves_a_unique_match_and_the_gate_alone():
     """`likelihood_spread` in the fix, on the rough map (a unique minimum, nothing beyond its
     lobe: the exp(-50) floor of the far cells only): R as without it to round-off, and the

@@ -619,6 +619,22 @@ def _local_minima(J):
     return is_min
 
 
+def _least(x, k: int):
+    """(values, indices) of the k least entries of x [M], least first, equal values by index
+    (what lax.top_k(-x, k) gives), by k passes of min and first match: XLA's CPU top_k sorts,
+    ~280 us per track for the 8 least of a 41 x 41 window's 1,681 against ~18 so (500 tracks
+    vmapped)."""
+    taken = jnp.zeros(x.shape, bool)
+    idx = []
+    for _ in range(k):
+        v = jnp.min(jnp.where(taken, jnp.inf, x))
+        i = jnp.argmax((x == v) & ~taken)
+        taken = taken.at[i].set(True)
+        idx.append(i)
+    idx = jnp.stack(idx)
+    return x[idx], idx
+
+
 def _covariance(sigma_ne_m):
     """[2] 1-sigma (m) or [2,2] covariance (m^2) -> [2,2] covariance."""
     s = jnp.asarray(sigma_ne_m)
@@ -706,8 +722,10 @@ def _likelihood_spread(J, best, far, at, n, rho, cell):
     w = jnp.where(jnp.isfinite(J), jnp.exp(jnp.maximum(log_w, -50.0)), 0.0)
     w = jnp.where(far, w, 0.0) / jnp.sum(w)
     i = jnp.arange(J.shape[0], dtype=jnp.float64)
-    d = jnp.stack(jnp.broadcast_arrays((i[:, None] - at[0]) * cell[0], (i[None, :] - at[1]) * cell[1]))  # [2, M, M]
-    C = jnp.einsum("mn,imn,jmn->ij", w, d, d)
+    dn, de = (i - at[0]) * cell[0], (i - at[1]) * cell[1]  # a cell's offset: rows north, columns east
+    rows, cols = jnp.sum(w, axis=1), jnp.sum(w, axis=0)  # the moments separate: sum w dn^2 = sum_m dn_m^2 rows_m
+    cross = dn @ w @ de
+    C = jnp.array([[dn * dn @ rows, cross], [cross, de * de @ cols]])
     return jnp.where(jnp.all(jnp.isfinite(C)), C, 0.0)
 
 
@@ -917,7 +935,7 @@ def tercom_fix(
     #    shift with its drift hypothesis laid as Gauss-Newton's start is, under the final
     #    residuals' AR(1) correlation
     far_minima = jnp.where(_local_minima(Jm) & far, Jm, jnp.inf).ravel()
-    neg, idx = lax.top_k(-far_minima, min(_RIVALS, far_minima.shape[0]))
+    least, idx = _least(far_minima, min(_RIVALS, far_minima.shape[0]))
     cells = jnp.stack([jnp.append(idx // (2 * w + 1), a), jnp.append(idx % (2 * w + 1), b)], -1)
 
     def laid(cell_ij):
@@ -926,7 +944,7 @@ def tercom_fix(
         return centre(h_meas - h)
 
     d_laid = jax.vmap(laid)(cells)
-    ambiguity = _ambiguity(d_laid[-1], d_laid[:-1], jnp.isfinite(neg), rho)
+    ambiguity = _ambiguity(d_laid[-1], d_laid[:-1], jnp.isfinite(least), rho)
 
     # 5. chi-square gate
     nu = s * cell
