@@ -863,8 +863,8 @@ def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lob
 
 def test_least_entries_are_top_k_of_the_negated():
     """`_least` (the rivals' selection) is lax.top_k(-x, k) exactly: values and indices, equal
-    values in index order, on a random window with ties and +inf (non-minima) cells, one
-    finite entry fewer than k, and all +inf; and it is NumPy's stable argsort."""
+    values in index order, on a random window with ties and +inf (non-minima) cells, on one
+    with fewer finite entries than k, and on all +inf; and it is NumPy's stable argsort."""
     from tanjax.tan.tercom import _least
 
     rng = np.random.default_rng(5)
