@@ -72,10 +72,13 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    (what the drift fit leaves: curvature of the INS error, heading) leaves smooth
    residuals, whose sum over the profile the white form understates; C_J
    (`likelihood_spread`, msd metrics) the second moment about the best of the profile's
-   likelihood over the searched whole-cell shifts beyond the best's exclusion neighbourhood
-   (step 2), exp(-n_eff (J - J_best) / (2 J_best)), n_eff = N (1 - rho) / (1 + rho)
-   (`_likelihood_spread`): ~0 for a unique minimum, the basin's width for a shallow one
-   wider than the lobe, whose curvature alone says metres; the gate (step 5) takes R
+   likelihood over every searched whole-cell shift but the best's own,
+   exp(-n_eff (J - J_best) / (2 sigma_r^2)), n_eff = N (1 - rho) / (1 + rho), sigma_r^2 the
+   refined fix's residual variance (`_likelihood_spread`): ~0 for a unique minimum (its
+   neighbours' J exceeds J_best by their misregistration, far more than sigma_r^2), the
+   basin's width for a shallow one wider than the lobe, whose curvature at the sub-cell
+   minimum alone says metres (the neighbours count: a valley flatter than its curvature, as
+   along Terrain 1's ridges, holds its likelihood there); the gate (step 5) takes R
    without it, the main lobe's: a little likelihood far off would open it to any fix
    (on by default: its measured effect is in the option's doc); dN, dE = the cell
    size in metres at the last point; with a
@@ -242,11 +245,15 @@ class TercomConfig:
     likelihood_spread: bool = field(
         default=True,
         metadata={
-            "doc": "R adds the second moment of the profile's likelihood beyond the best's main lobe (msd "
-            "metrics; the gate keeps the lobe's R): a shallow basin whose curvature says metres but whose "
-            "likelihood spans hundreds. Table 2 at 1,000 tracks (the README): Terrain 1 low IMU 844 "
+            "doc": "R adds the second moment of the profile's likelihood over every whole-cell shift but the "
+            "best's (msd metrics; the gate keeps the lobe's R): a shallow basin whose curvature says metres but "
+            "whose likelihood spans hundreds. Table 2 at 1,000 tracks (the README): Terrain 1 low IMU 844 "
             "converged at (e/sigma)^2 N 4.12 (off: 800 at 6.47), Terrain 1 high 1.25 (1.40), without the "
-            "odometer 2.01 / 3.42 (2.42 / 3.33), the other rows the same within their noise"
+            "odometer 2.01 / 3.42 (2.42 / 3.33), the other rows the same within their noise. Counted beyond "
+            "the exclusion neighbourhood only, with J_best as the variance (the release before), Terrain 1 "
+            "low / high at 100 tracks (seeds 3 / 11) had N 2.23 / 1.34 (1.93 / 1.21); over every cell but the "
+            "best's and the refined fix's residual variance 1.57 / 0.93 (1.61 / 0.85), the other rows within "
+            "0.06; the neighbours beyond the best's 8 alone: 2.29 / 1.24 (2.11 / 1.09)"
         },
     )
     refine_surface: str = field(
@@ -707,20 +714,20 @@ def _ambiguity(d_best, d_rivals, rivals, rho):
     return jnp.sum(w) / (1.0 + jnp.sum(w))
 
 
-def _likelihood_spread(J, best, far, at, n, rho, cell):
+def _likelihood_spread(J, best, counted, at, n, rho, cell, var):
     """The second moment (m^2, [2, 2]) about the best whole-cell shift `at` (row, col) of the
-    profile's likelihood beyond the best's main lobe (`far` [2W+1, 2W+1], the cells outside its
-    exclusion neighbourhood; the curvature's R describes the lobe): for an msd metric J (the
+    profile's likelihood over the cells `counted` [2W+1, 2W+1] (the fix counts every cell but
+    the best's: the curvature's R describes the lobe at its sub-cell minimum): for an msd metric J (the
     mean square of the residuals, demeaned or not; +inf outside the candidates) the
-    likelihood of shift s is exp(-n_eff (J(s) - J_best) / (2 sigma^2)), sigma^2 = J_best,
-    n_eff = n (1 - rho) / (1 + rho) the AR(1) residuals' effective sample count, normalised
-    over all candidates. A unique minimum gives ~0; a shallow basin wider than the lobe, its
-    width."""
-    var = jnp.maximum(best, _METRIC_RESOLUTION_M**2)
+    likelihood of shift s is exp(-n_eff (J(s) - J_best) / (2 sigma^2)), sigma^2 = `var` (the
+    fix takes its refined residuals' variance), n_eff = n (1 - rho) / (1 + rho) the AR(1)
+    residuals' effective sample count, normalised over all candidates. A unique minimum gives
+    ~0; a shallow basin wider than the lobe, its width."""
+    var = jnp.maximum(var, _METRIC_RESOLUTION_M**2)
     n_eff = n * (1.0 - rho) / (1.0 + rho)
     log_w = -jnp.maximum(J - best, 0.0) * n_eff / (2.0 * var)
     w = jnp.where(jnp.isfinite(J), jnp.exp(jnp.maximum(log_w, -50.0)), 0.0)
-    w = jnp.where(far, w, 0.0) / jnp.sum(w)
+    w = jnp.where(counted, w, 0.0) / jnp.sum(w)
     i = jnp.arange(J.shape[0], dtype=jnp.float64)
     dn, de = (i - at[0]) * cell[0], (i - at[1]) * cell[1]  # a cell's offset: rows north, columns east
     rows, cols = jnp.sum(w, axis=1), jnp.sum(w, axis=0)  # the moments separate: sum w dn^2 = sum_m dn_m^2 rows_m
@@ -910,7 +917,7 @@ def tercom_fix(
         R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
     spread = jnp.zeros((2, 2))
     if p.likelihood_spread and p.metric.startswith("msd"):
-        spread = _likelihood_spread(Jm, best, far, jnp.stack([a, b]), n, rho, cell)
+        spread = _likelihood_spread(Jm, best, (ia != a) | (ib != b), jnp.stack([a, b]), n, rho, cell, sigma_r2)
     R_single = R + spread  # one fix's own noise (its NIS); the filter's R counts reused samples once
     inflation = max(1.0, n / p.fix_interval_samples) if p.overlap_inflation else 1.0
     R, R_lobe = R_single * inflation, R * inflation  # the gate tests the main lobe's R
