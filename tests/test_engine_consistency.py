@@ -6,15 +6,15 @@ tracks, diverged included: the mean of (error / filter sigma)^2 of N and E must 
 IMU) and the Terrain 2 high-grade row (synthetic terrain, no odometer), with TERCOM; the
 quickstart with SITAN (measured 1.14 / 1.22 at commit 44d4427; its rows without the odometer,
 11.42 / 12.16, and on the paper's terrains, cautious at 0.34-0.79 in one axis or both at 100
-tracks, are not here). Not yet here for TERCOM, as
-they fail the bound (measured with experiments/consistency.py, 100 tracks, commit 13fc7a8):
-the rows without odometer on real terrain (mean (e/sigma)^2 N/E 18 / 12.5), with the low-grade
-IMU on Terrain 1 and 2 (20 / 1.9, 4.4 / 1.1) and Terrain 1 with the high-grade IMU (2.5 /
-1.1), where a minority of false fixes is accepted with an R far too small (fix NIS 5-100;
-the medians of (e/sigma)^2 are 0.4-1.3). The fix-level NIS (`tan.fix_nis`, 2 for an honest
-single fix) is not asserted: it measures 2.9 on the quickstart and 1.8 on Terrain 2 high,
-with a tail (median 1.1); SITAN's one hand-over per track (its information gain's error
-against its R) 2.72 on the quickstart (median 1.76, 2 of 200 beyond chi2(2)'s 99.9 % point).
+tracks, are not here). The other TERCOM rows are in the band too but not run here, for the
+suite's time (experiments/table2.py, commit c66d165, N / E at 100 / 1,000 tracks): without the
+odometer 0.80 / 0.86 and 0.82 / 0.91, Terrain 1 low 1.57 / 0.91 and 1.65 / 0.86, Terrain 2 low
+0.62 / 0.66 and 0.66 / 0.62, Terrain 1 high 0.93 / 0.80 and 0.88 / 0.76. The fix-level NIS
+(`tan.fix_nis`, 2 for an honest single fix) is not asserted: it measures 1.7 on the quickstart
+and Terrain 2 high and 3.7 on Terrain 1 low (100 tracks; it keeps the acceleration
+misregistration the filter models), with a tail (medians 0.8-1.9 in the Table 2 rows); SITAN's one hand-over per
+track (its information gain's error against its R) 2.72 on the quickstart (median 1.76, 2 of
+200 beyond chi2(2)'s 99.9 % point).
 
 The bound. For an honest filter (e / sigma)^2 is chi2(1) at every epoch, mean 1; its samples
 within a track are correlated, but the tracks are independent, so the Monte Carlo error of
