@@ -823,12 +823,11 @@ def test_fix_noise_includes_the_correlated_map_error():
 def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lobe():
     """`_likelihood_spread` against NumPy on a random surface with non-candidates (+inf):
     the weights exp(-n_eff (J - J_best) / (2 var)), n_eff = n (1 - rho) / (1 + rho), var J_best
-    here (the fix takes its refined residuals' variance),
-    normalised over all candidates, their second moment about the best over the cells it
-    counts (the fix's choice: every cell but the best's, Chebyshev radius e = 0; e = 2 a
-    wider exclusion); and against theory: a surface flat in N over all M rows and sharp in E
-    is the uniform distribution over the rows, so its moment in N is sum over |i| > e of
-    (i cell_N)^2 / M and none in E; a unique minimum has none."""
+    here (the fix takes its refined residuals' variance), normalised over all candidates, their
+    second moment about the best over every cell, its neighbours too; and against theory: a
+    surface flat in N over all M rows and sharp in E is the uniform distribution over the rows,
+    so its moment in N is sum over i of (i cell_N)^2 / M (the neighbours' (cell_N)^2 2 / M
+    among it) and none in E; a unique minimum has none."""
     from tanjax.tan.tercom import _likelihood_spread
 
     m, n, rho, cell = 2 * W + 1, 48, 0.3, np.array([30.0, 24.0])
@@ -838,28 +837,27 @@ def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lob
     at = np.unravel_index(np.argmin(J), J.shape)
     best = J[at]
     rows, cols = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
-    d = np.stack([(rows - at[0]) * cell[0], (cols - at[1]) * cell[1]])
     w = np.where(np.isfinite(J), np.exp(-(J - best) * n * (1 - rho) / (1 + rho) / (2 * best)), 0.0)
+    d = np.stack([(rows - at[0]) * cell[0], (cols - at[1]) * cell[1]])
+    expected = np.einsum("mn,imn,jmn->ij", w / w.sum(), d, d)
+
+    def spread(J, best, at):
+        return np.asarray(_likelihood_spread(jnp.asarray(J), best, jnp.asarray(at), n, rho, cell, best))
+
+    np.testing.assert_allclose(spread(J, best, at), expected, rtol=1e-12)  # the same sums reordered
+    assert expected[0, 0] > 1.0  # the random surface spreads its likelihood over metres
+
     east = np.abs(cols - W).astype(float)
     flat_n = 1.0 + 1e3 * east  # sharp in E: exp(-1e3 n_eff / 2) beside the centre column
-    sharp = 1.0 + 1e3 * (east + np.abs(rows - W))
     i = np.arange(-W, W + 1)
-
-    def spread(J, best, far, at):
-        args = jnp.asarray(J), best, jnp.asarray(far), jnp.asarray(at), n, rho, cell, best
-        return np.asarray(_likelihood_spread(*args))
-
-    for e in (0, 2):
-        far = np.maximum(np.abs(rows - at[0]), np.abs(cols - at[1])) > e
-        expected = np.einsum("mn,imn,jmn->ij", np.where(far, w, 0.0) / w.sum(), d, d)
-        np.testing.assert_allclose(spread(J, best, far, at), expected, rtol=1e-12)  # the same sums reordered
-        assert expected[0, 0] > 1.0  # the random surface spreads its likelihood over metres
-        far = np.maximum(np.abs(rows - W), np.abs(cols - W)) > e
-        moment = np.sum(np.where(np.abs(i) > e, (i * cell[0]) ** 2, 0.0)) / m
-        got = spread(flat_n, 1.0, far, (W, W))
-        np.testing.assert_allclose(got[0, 0], moment, rtol=1e-12)
-        assert abs(got[1, 1]) < 1e-12 and abs(got[0, 1]) < 1e-12
-        assert np.abs(spread(sharp, 1.0, far, (W, W))).max() < 1e-12
+    got = spread(flat_n, 1.0, (W, W))
+    np.testing.assert_allclose(got[0, 0], np.sum((i * cell[0]) ** 2) / m, rtol=1e-12)
+    assert abs(got[1, 1]) < 1e-12 and abs(got[0, 1]) < 1e-12
+    # a valley flat over the best's neighbours alone: theirs is the whole moment
+    valley = np.where(np.abs(rows - W) <= 1, flat_n, flat_n + 1e3)
+    np.testing.assert_allclose(spread(valley, 1.0, (W, W))[0, 0], 2 * cell[0] ** 2 / 3, rtol=1e-12)
+    sharp = 1.0 + 1e3 * (east + np.abs(rows - W))
+    assert np.abs(spread(sharp, 1.0, (W, W))).max() < 1e-12
 
 
 def test_least_entries_are_top_k_of_the_negated():

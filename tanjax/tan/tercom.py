@@ -714,10 +714,11 @@ def _ambiguity(d_best, d_rivals, rivals, rho):
     return jnp.sum(w) / (1.0 + jnp.sum(w))
 
 
-def _likelihood_spread(J, best, counted, at, n, rho, cell, var):
+def _likelihood_spread(J, best, at, n, rho, cell, var):
     """The second moment (m^2, [2, 2]) about the best whole-cell shift `at` (row, col) of the
-    profile's likelihood over the cells `counted` [2W+1, 2W+1] (the fix counts every cell but
-    the best's: the curvature's R describes the lobe at its sub-cell minimum): for an msd metric J (the
+    profile's likelihood over every cell, the best's neighbours too (the best itself, at no
+    offset, adds nothing; the curvature's R describes the lobe at its sub-cell minimum): for an
+    msd metric J (the
     mean square of the residuals, demeaned or not; +inf outside the candidates) the
     likelihood of shift s is exp(-n_eff (J(s) - J_best) / (2 sigma^2)), sigma^2 = `var` (the
     fix takes its refined residuals' variance), n_eff = n (1 - rho) / (1 + rho) the AR(1)
@@ -727,7 +728,7 @@ def _likelihood_spread(J, best, counted, at, n, rho, cell, var):
     n_eff = n * (1.0 - rho) / (1.0 + rho)
     log_w = -jnp.maximum(J - best, 0.0) * n_eff / (2.0 * var)
     w = jnp.where(jnp.isfinite(J), jnp.exp(jnp.maximum(log_w, -50.0)), 0.0)
-    w = jnp.where(counted, w, 0.0) / jnp.sum(w)
+    w = w / jnp.sum(w)
     i = jnp.arange(J.shape[0], dtype=jnp.float64)
     dn, de = (i - at[0]) * cell[0], (i - at[1]) * cell[1]  # a cell's offset: rows north, columns east
     rows, cols = jnp.sum(w, axis=1), jnp.sum(w, axis=0)  # the moments separate: sum w dn^2 = sum_m dn_m^2 rows_m
@@ -917,7 +918,7 @@ def tercom_fix(
         R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
     spread = jnp.zeros((2, 2))
     if p.likelihood_spread and p.metric.startswith("msd"):
-        spread = _likelihood_spread(Jm, best, (ia != a) | (ib != b), jnp.stack([a, b]), n, rho, cell, sigma_r2)
+        spread = _likelihood_spread(Jm, best, jnp.stack([a, b]), n, rho, cell, sigma_r2)
     R_single = R + spread  # one fix's own noise (its NIS); the filter's R counts reused samples once
     inflation = max(1.0, n / p.fix_interval_samples) if p.overlap_inflation else 1.0
     R, R_lobe = R_single * inflation, R * inflation  # the gate tests the main lobe's R
