@@ -266,6 +266,51 @@ def test_drift_search_recovers_a_sheared_profile():
             assert not bool(fix.accepted) or np.linalg.norm(residual - dp) > 5.0, residual - dp
 
 
+def test_a_narrow_search_is_the_whole_windows_fix_bit_for_bit():
+    """With `narrow`, a fix whose search region (the window_sigma_k ellipse of P and
+    min_window_cells, a cell to spare) fits narrow_window_cells correlates over that window
+    alone and is the whole window's fix bit for bit, every field: a batch of tracks at offsets
+    of 0.2-6 cells with position sigmas of 0.3-3 cells, some fitting and some not, the drift
+    searched, forced narrow where it fits against forced whole; the tracks that fit are
+    accepted. And where `_narrow_fits` says so, every cell of the region lies within
+    narrow_window_cells - 1 (brute force over the window, 400 random covariances)."""
+    from tanjax.tan.tercom import _in_ellipse, _narrow_fits
+
+    row, col = track()
+    h = truth_heights(ROUGH, row, col) + np.random.default_rng(4).normal(0.0, 1.0, N)
+    offsets = [(0.2, -0.4), (1.3, 0.7), (-2.6, 1.9), (3.4, -2.2), (-1.1, -5.8), (5.9, 4.3)]
+    sigma_cells = np.array([[0.3, 0.4], [0.8, 1.1], [1.0, 1.5], [1.6, 1.2], [2.2, 2.8], [3.0, 3.0]])
+    prof = profiles(ROUGH, row, col, offsets, h)
+    P = jax.vmap(jnp.diag)(jnp.asarray((sigma_cells * CELL_M) ** 2))
+    P_pv = jax.vmap(lambda p: jax.scipy.linalg.block_diag(p, jnp.eye(2) * 0.5**2))(P)
+    run = jax.jit(
+        jax.vmap(
+            lambda pr, P, P_pv, on: tercom_fix(ROUGH, pr, PARAMS, P, P_pv, 1.0, 0.0, narrow=lambda fits: fits & on)
+        )
+    )
+    narrowed, whole = run(prof, P, P_pv, jnp.ones(6, bool)), run(prof, P, P_pv, jnp.zeros(6, bool))
+    cell = jnp.asarray([CELL_M, CELL_M])
+    fits = np.asarray(jax.vmap(lambda P: _narrow_fits(P, cell, PARAMS))(P))
+    for name, a, b in zip(whole._fields, jax.tree.leaves(whole), jax.tree.leaves(narrowed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    assert 0 < fits.sum() < len(fits), fits  # both branches taken
+    assert np.asarray(narrowed.accepted)[fits].all()
+
+    rng = np.random.default_rng(9)
+    shifts = jnp.arange(-W, W + 1, dtype=jnp.float64)
+    ring = np.maximum(*np.abs(np.meshgrid(shifts, shifts, indexing="ij"))) >= PARAMS.narrow_window_cells
+    near = np.maximum(*np.abs(np.meshgrid(shifts, shifts, indexing="ij"))) <= PARAMS.min_window_cells
+    counted = 0
+    for _ in range(400):
+        A = rng.normal(0.0, rng.uniform(10.0, 80.0), (2, 2))
+        C = jnp.asarray(A @ A.T + np.eye(2))
+        if _narrow_fits(C, cell, PARAMS):
+            region = np.asarray(_in_ellipse(C, shifts, cell, PARAMS.window_sigma_k)) | near
+            assert not (region & ring).any()
+            counted += 1
+    assert counted > 40, counted  # the brute force checked a fair share of fitting covariances
+
+
 OFFSETS = [(7, -4), (-9, 3), (0, 0), (11, -11), (-5, 10)]
 
 
@@ -827,8 +872,10 @@ def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lob
     second moment about the best over every cell, its neighbours too; and against theory: a
     surface flat in N over all M rows and sharp in E is the uniform distribution over the rows,
     so its moment in N is sum over i of (i cell_N)^2 / M (the neighbours' (cell_N)^2 2 / M
-    among it) and none in E; a unique minimum has none."""
-    from tanjax.tan.tercom import _likelihood_spread
+    among it) and none in E; a unique minimum has none. The sums of two regions (a central
+    block, the ring around it: how the fix splits a narrow window from the rest) add up to the
+    whole's."""
+    from tanjax.tan.tercom import _likelihood_spread, _Moments, _spread_sums
 
     m, n, rho, cell = 2 * W + 1, 48, 0.3, np.array([30.0, 24.0])
     rng = np.random.default_rng(3)
@@ -841,10 +888,18 @@ def test_likelihood_spread_is_the_second_moment_of_the_likelihood_beyond_the_lob
     d = np.stack([(rows - at[0]) * cell[0], (cols - at[1]) * cell[1]])
     expected = np.einsum("mn,imn,jmn->ij", w / w.sum(), d, d)
 
+    def sums(J, best, at):
+        return _spread_sums(jnp.asarray(J), best, jnp.asarray(at), n, rho, cell, best)
+
     def spread(J, best, at):
-        return np.asarray(_likelihood_spread(jnp.asarray(J), best, jnp.asarray(at), n, rho, cell, best))
+        return np.asarray(_likelihood_spread(sums(J, best, at)))
 
     np.testing.assert_allclose(spread(J, best, at), expected, rtol=1e-12)  # the same sums reordered
+    u = W // 2  # the central block's first row and column
+    inner = sums(J[u:-u, u:-u], best, np.subtract(at, u))
+    ring = sums(np.where((np.maximum(abs(rows - W), abs(cols - W)) <= W - u), np.inf, J), best, at)
+    both = _Moments(inner.mass + ring.mass, inner.second + ring.second)
+    np.testing.assert_allclose(np.asarray(_likelihood_spread(both)), expected, rtol=1e-12)
     assert expected[0, 0] > 1.0  # the random surface spreads its likelihood over metres
 
     east = np.abs(cols - W).astype(float)

@@ -81,8 +81,8 @@ def _init(key, shared, params, method):
     return init_track(noise_keys(key), shared.nav0, params, method)
 
 
-def _block(state, key, b, shared, params, schedule, method):
-    return block_step(state, noise_keys(key), b, shared, params, schedule, method)
+def _block(state, key, b, shared, params, schedule, method, batch_axes):
+    return block_step(state, noise_keys(key), b, shared, params, schedule, method, batch_axes)
 
 
 def programs(schedule: Schedule, method, points=False) -> Programs:
@@ -94,11 +94,13 @@ def programs(schedule: Schedule, method, points=False) -> Programs:
 
 @functools.cache
 def _programs(schedule, method, points) -> Programs:
+    axes = ("points", "tracks") if points else ("tracks",)
     init = jax.vmap(partial(_init, method=method), (0, None, None))
-    block = jax.vmap(partial(_block, schedule=schedule, method=method), (0, 0, None, None, None))
+    block = partial(_block, schedule=schedule, method=method, batch_axes=axes)
+    block = jax.vmap(block, (0, 0, None, None, None), axis_name="tracks")
     if points:
         init = jax.vmap(init, (None, 0, 0))
-        block = jax.vmap(block, (0, None, None, 0, 0))
+        block = jax.vmap(block, (0, None, None, 0, 0), axis_name="points")
     return Programs(jax.jit(init), jax.jit(block), schedule, points)
 
 

@@ -14,6 +14,7 @@ Noise is drawn inside the step from the track's keys (`sensors.noise_block`, cou
 on the global epoch and IMU sample), so a track's result depends on its key alone.
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -230,10 +231,19 @@ def epoch_record(est: filt.Estimate, truth: TruthSample) -> EpochRecord:
     )
 
 
-def block_step(state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Params, schedule: Schedule, method):
+def _all_tracks(flag, axes):
+    """Whether `flag` holds for every track along the vmapped `axes` (none: this one)."""
+    return jax.lax.pmin(flag.astype(jnp.int32), axes) > 0 if axes else flag
+
+
+def block_step(
+    state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Params, schedule: Schedule, method, batch_axes=()
+):
     """Block b of one track: its output epochs, then the terrain fix at its end.
 
-    b may be traced: one compile serves every block. -> (state, BlockOutput).
+    b may be traced: one compile serves every block. batch_axes: the names of the vmapped
+    axes this track runs in (the terrain fix may branch once for all of them).
+    -> (state, BlockOutput).
     """
     params = track_params(params, keys)
     at = lambda a: jax.lax.dynamic_index_in_dim(a, b, keepdims=False)
@@ -250,5 +260,7 @@ def block_step(state: TrackState, keys: NoiseKeys, b, shared: Shared, params: Pa
     truth = jax.tree.map(lambda a: a[-1, -1], epochs.truth)
     enabled = at(shared.fix_enabled)
     sample_dt = schedule.epochs_per_sample * schedule.epoch.dt_epoch
-    tan_state, est, fix = method_of(method).fix(method, state.tan, state.estimate, truth, enabled, params, sample_dt)
+    tan_state, est, fix = method_of(method).fix(
+        method, state.tan, state.estimate, truth, enabled, params, sample_dt, partial(_all_tracks, axes=batch_axes)
+    )
     return state._replace(estimate=est, tan=tan_state), BlockOutput(record, fix)

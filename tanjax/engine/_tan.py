@@ -7,9 +7,12 @@ program. Each has three pure per-track functions, registered in `METHODS`:
     init(method, est) -> state                   its state at t = 0 (TrackState.tan)
     sample(method, state, s: Sample, params) -> (state, est)
                                                  every filter epoch (s.on: a terrain sample)
-    fix(method, state, est, truth, enabled, params, sample_dt) -> (state, est, FixRecord)
-                                                 at the end of every block (sample_dt:
-                                                 the time between terrain samples)
+    fix(method, state, est, truth, enabled, params, sample_dt, all_tracks)
+        -> (state, est, FixRecord)               at the end of every block (sample_dt:
+                                                 the time between terrain samples;
+                                                 all_tracks(flag): whether a per-track
+                                                 bool holds for every track run together,
+                                                 for a branch the whole batch takes)
 
 so adding a method is one more entry here, its config section and its module in tanjax/tan.
 """
@@ -128,7 +131,7 @@ def _map_height(est, method, params, enabled):
     return filt.update_map_height(est, h_map, moments.slope, var, params.filter, enabled & moments.on_map)[0]
 
 
-def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
+def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt, all_tracks):
     """The TERCOM fix of the profile, N/E or (height_fix) N/E/D, with its sensitivity to the
     velocity error over the profile and to the barometer's scale factor; then the integrity
     monitor, which re-opens the search (widens the filter's N/E position covariance by nu
@@ -141,7 +144,9 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt):
     white_scale = params.filter.baro_scale_sigma**2
     scale_var = est.P[filt.BARO_SCALE, filt.BARO_SCALE][0, 0] + white_scale
     laid = _laid_heights(profile, est, params)
-    fix = tan.tercom_fix(params.terrain, laid, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var)
+    fix = tan.tercom_fix(
+        params.terrain, laid, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var, narrow=all_tracks
+    )
     nav_prior = est.nav
     H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)  # the acceleration misregistration
     H_err = H_err.at[:, filt.BARO_SCALE].add(fix.H_scale[:, None])
@@ -225,7 +230,7 @@ def _pmf_sample(method, pmf: PmfTrack, s: Sample, params):
     return jax.lax.cond(s.on, _sample, lambda pmf: pmf, pmf), s.estimate
 
 
-def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt):
+def _pmf_fix(method, pmf: PmfTrack, est, truth, enabled, params, sample_dt, all_tracks):
     """The point-mass filter's information gain as a N/E fix; once the filter takes it, the
     grid restarts from the filter's posterior (so no information is handed twice), keeping
     the baro bias. The checks in TERCOM's slots: full = set up, unique = unimodal,
@@ -323,7 +328,7 @@ def _sitan_sample(method, st: SitanTrack, s: Sample, params):
     return jax.lax.cond(s.on, _sample, lambda st: (st, est), st)
 
 
-def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt):
+def _sitan_fix(method, st: SitanTrack, est, truth, enabled, params, sample_dt, all_tracks):
     """At a block end: acquiring, the bank's collapse test, and on a collapse its information
     gain as a N/E fix, after which SITAN tracks; tracking, a lost lock (the windowed NIS)
     re-opens the search (reopen_sigma_m^2 added to the filter's N/E position variances, and

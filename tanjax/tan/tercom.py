@@ -22,6 +22,9 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    profile lies on the map and, with `window_from_sigma`, when its N/E offset v lies in
    the k-sigma ellipse v^T P^-1 v <= k^2 of the filter's position covariance P or within
    min_window_cells of the INS position (a converged filter still searches its neighbours).
+   Where that region lies within narrow_window_cells, a cell to spare, for every track the
+   engine runs together (`narrow`), only that window is correlated (`_search`: the same fix
+   bit for bit, at a fraction of the cost).
 1b. Drift search (`drift_search_cells` D > 0, given the filter's velocity covariance): a
    profile laid while the INS velocity was off by dv is sheared, point k by Delta_k dt dv;
    beyond a few cells the whole-cell match of the profile as laid is lost, and a false one
@@ -172,6 +175,18 @@ class TercomConfig:
             "doc": "the search always covers +-this many cells about the INS "
             "position, however small the filter's sigma (map and baro errors move the "
             "minimum by a cell or two, and the best must be bracketed)",
+        },
+    )
+    narrow_window_cells: int = field(
+        default=8,
+        metadata={
+            "min": 0,
+            "max": 200,
+            "doc": "correlate over +-this many cells instead of window_cells where the search region "
+            "(the window_sigma_k ellipse and min_window_cells) lies within it, a cell to spare, for "
+            "every track the engine runs together; the cells beyond are no candidates, so the fix is "
+            "the same bit for bit, at a fraction of the cost of a converged filter's fix "
+            "(0, or window_cells or more: always the whole window)",
         },
     )
     metric: str = field(default="msd_demeaned", metadata={"choices": METRICS, "doc": "correlation metric"})
@@ -346,6 +361,7 @@ class TercomConfig:
             window_from_sigma=bool(self.window_from_sigma),
             window_sigma_k=float(self.window_sigma_k),
             min_window_cells=self.min_window_cells,
+            narrow_window_cells=self.narrow_window_cells if self.narrow_window_cells < self.window_cells else 0,
             metric=self.metric,
             uniqueness_ratio=float(self.uniqueness_ratio),
             exclusion_cells=self.exclusion_cells,
@@ -381,6 +397,7 @@ class TercomParams(NamedTuple):
     window_from_sigma: bool
     window_sigma_k: float
     min_window_cells: int
+    narrow_window_cells: int  # 0: always the whole window
     metric: str
     uniqueness_ratio: float
     exclusion_cells: int
@@ -556,7 +573,8 @@ def _shifted(terrain_map, lat, lon, h_meas, w):
     """(mean_over_points, ok_rows [2w+1], ok_cols [2w+1]): mean_over_points(f) is the mean
     over the points of f(d), d = h_meas - h_map [2w+1, 2w+1] at every whole-cell shift, one
     window slice per point with its fixed bilinear weights, accumulated by a scan; the whole
-    profile lies on the map at shift (i, j) where ok_rows[i] & ok_cols[j]."""
+    profile lies on the map at shift (i, j) where ok_rows[i] & ok_cols[j] (one unroll for every
+    window size: another rounds the sums differently)."""
     rows, cols = terrain_map.heights.shape
     row, col = terrain.grid_coords(terrain_map, lat, lon)
     r0, fr, ok_r = _axis_cells(row, rows, w)
@@ -612,6 +630,96 @@ def drift_surface(terrain_map, lat, lon, h_meas, window_cells, metric, drift_cel
             J_min = jnp.where(better, J, J_min)
             q_min = jnp.where(better[..., None], jnp.array([qn, qe], jnp.int32), q_min)
     return J_min, jnp.isfinite(J_min), q_min
+
+
+def _surface(terrain_map, lat, lon, h_meas, p, allowed, w):
+    """(J, candidates, q) over +-w cells: `drift_surface` with the `allowed` hypotheses, or
+    without (None) `correlation_surface`, the profile as laid (q = 0)."""
+    if allowed is not None:
+        dc, segments = p.drift_search_cells, p.drift_segments
+        return drift_surface(terrain_map, lat, lon, h_meas, w, p.metric, dc, segments, allowed)
+    J, cand = correlation_surface(terrain_map, lat, lon, h_meas, w, p.metric)
+    return J, cand, jnp.zeros((2 * w + 1, 2 * w + 1, 2), jnp.int32)
+
+
+def _narrow_fits(P, cell, p):
+    """Whether the search region, the window_sigma_k ellipse of P (its half-extent on an axis
+    k sigma) and min_window_cells, lies within narrow_window_cells with a cell to spare."""
+    reach = p.window_sigma_k * jnp.sqrt(jnp.diagonal(P)) / jnp.abs(cell)
+    return jnp.all(jnp.maximum(reach, p.min_window_cells) + 1.0 <= p.narrow_window_cells)
+
+
+class _Search(NamedTuple):
+    """Steps 1-2 on one correlation surface, cells (row, col) in the whole window's frame."""
+
+    on_map: jax.Array  # the INS-indicated profile itself lies on the map
+    n_candidates: jax.Array
+    at: jax.Array  # [2] the best whole-cell shift (the least candidate)
+    q: jax.Array  # [2] its drift hypothesis
+    best: jax.Array
+    second: jax.Array  # the least local minimum beyond the exclusion neighbourhood
+    interior: jax.Array  # the best's 3 x 3 are candidates
+    rivals: jax.Array  # [R] the R least such minima (+inf: none)
+    rival_cells: jax.Array  # [R, 2]
+    rival_q: jax.Array  # [R, 2]
+    inner: jax.Array  # the candidates' metric (+inf elsewhere) over the narrow window (the whole without)
+    ring: jax.Array | None  # ... beyond the narrow window (+inf within it; None without a narrow window)
+
+
+def _search(J, cand, q, P, cell, p, w) -> _Search:
+    """Candidates, the best, uniqueness and bracketing on a surface (J, cand, q) over +-v
+    cells, reported in the +-w window's frame (v <= w: the narrow window, whose cells beyond
+    are no candidates). What depends on the surface's size is computed so that it does not:
+    the least over cells in row-major order, the likelihood's sums by region (narrow window,
+    ring), so a narrow search gives the whole window's fix bit for bit."""
+    v = (J.shape[0] - 1) // 2
+    m, e = 2 * v + 1, w - v
+    on_map = cand[v, v]
+    if p.window_from_sigma:
+        shifts = jnp.arange(-v, v + 1, dtype=jnp.float64)
+        near = (jnp.abs(shifts)[:, None] <= p.min_window_cells) & (jnp.abs(shifts)[None, :] <= p.min_window_cells)
+        cand = cand & (_in_ellipse(P, shifts, cell, p.window_sigma_k) | near)
+    Jm = jnp.where(cand, J, jnp.inf)
+    q = jnp.where(cand[..., None], q, 0)  # a non-candidate's hypothesis is none, whatever the window
+    k = jnp.argmin(Jm)
+    a, b = k // m, k % m
+    best = Jm[a, b]
+    ia, ib = jnp.arange(m)[:, None], jnp.arange(m)[None, :]
+    far = jnp.maximum(jnp.abs(ia - a), jnp.abs(ib - b)) > p.exclusion_cells
+    minima = jnp.where(_local_minima(Jm) & far, Jm, jnp.inf)
+    bracketed = jnp.all(lax.dynamic_slice(cand, (a - 1, b - 1), (3, 3)))
+    interior = (a >= 1) & (a <= m - 2) & (b >= 1) & (b <= m - 2) & bracketed
+    rivals, idx = _least(minima.ravel(), min(_RIVALS, m * m))
+    rival_cells = jnp.stack([idx // m, idx % m], -1)
+    at = jnp.where(jnp.isfinite(best), jnp.stack([a, b]) + e, 0)  # no candidate: argmin's first cell, as in w's frame
+    inner, ring = Jm, None
+    if p.window_from_sigma and p.narrow_window_cells:
+        u = w - p.narrow_window_cells  # the narrow window's first row and column in w's frame
+        if e:
+            ring = jnp.full((2 * w + 1, 2 * w + 1), jnp.inf)
+        else:
+            inner = lax.slice(Jm, (u, u), (m - u, m - u))
+            ring = Jm.at[u : m - u, u : m - u].set(jnp.inf)
+    return _Search(
+        on_map=on_map,
+        n_candidates=jnp.sum(cand),
+        at=at,
+        q=q[a, b],
+        best=best,
+        second=jnp.min(minima),
+        interior=interior,
+        rivals=rivals,
+        rival_cells=rival_cells + e,
+        rival_q=q[rival_cells[:, 0], rival_cells[:, 1]],
+        inner=inner,
+        ring=ring,
+    )
+
+
+def _branch(taken, if_taken, otherwise):
+    """`lax.cond(taken, if_taken, otherwise)`; `otherwise()` alone where `taken` is a static
+    False."""
+    return otherwise() if taken is False else lax.cond(taken, if_taken, otherwise)
 
 
 def _local_minima(J):
@@ -714,26 +822,37 @@ def _ambiguity(d_best, d_rivals, rivals, rho):
     return jnp.sum(w) / (1.0 + jnp.sum(w))
 
 
-def _likelihood_spread(J, best, at, n, rho, cell, var):
-    """The second moment (m^2, [2, 2]) about the best whole-cell shift `at` (row, col) of the
-    profile's likelihood over every cell, the best's neighbours too (the best itself, at no
-    offset, adds nothing; the curvature's R describes the lobe at its sub-cell minimum): for an
-    msd metric J (the
-    mean square of the residuals, demeaned or not; +inf outside the candidates) the
-    likelihood of shift s is exp(-n_eff (J(s) - J_best) / (2 sigma^2)), sigma^2 = `var` (the
-    fix takes its refined residuals' variance), n_eff = n (1 - rho) / (1 + rho) the AR(1)
-    residuals' effective sample count, normalised over all candidates. A unique minimum gives
-    ~0; a shallow basin wider than the lobe, its width."""
+class _Moments(NamedTuple):
+    """Unnormalised moments of a likelihood over cells: its sum and sum w v v^T [2, 2] (m^2)."""
+
+    mass: jax.Array
+    second: jax.Array
+
+
+def _spread_sums(J, best, at, n, rho, cell, var) -> _Moments:
+    """The likelihood's moments about the best whole-cell shift `at` (row, col of J) over the
+    cells of J: for an msd metric J (the mean square of the residuals, demeaned or not; +inf
+    outside the candidates) the likelihood of shift s is exp(-n_eff (J(s) - J_best) /
+    (2 sigma^2)), sigma^2 = `var` (the fix takes its refined residuals' variance), n_eff =
+    n (1 - rho) / (1 + rho) the AR(1) residuals' effective sample count, v the cell's offset
+    from the best. Regions of one surface add (`_likelihood_spread` normalises)."""
     var = jnp.maximum(var, _METRIC_RESOLUTION_M**2)
     n_eff = n * (1.0 - rho) / (1.0 + rho)
     log_w = -jnp.maximum(J - best, 0.0) * n_eff / (2.0 * var)
     w = jnp.where(jnp.isfinite(J), jnp.exp(jnp.maximum(log_w, -50.0)), 0.0)
-    w = w / jnp.sum(w)
     i = jnp.arange(J.shape[0], dtype=jnp.float64)
     dn, de = (i - at[0]) * cell[0], (i - at[1]) * cell[1]  # a cell's offset: rows north, columns east
     rows, cols = jnp.sum(w, axis=1), jnp.sum(w, axis=0)  # the moments separate: sum w dn^2 = sum_m dn_m^2 rows_m
     cross = dn @ w @ de
-    C = jnp.array([[dn * dn @ rows, cross], [cross, de * de @ cols]])
+    return _Moments(jnp.sum(rows), jnp.array([[dn * dn @ rows, cross], [cross, de * de @ cols]]))
+
+
+def _likelihood_spread(moments: _Moments):
+    """The second moment (m^2, [2, 2]) about the best whole-cell shift of the profile's
+    likelihood over every cell (`_spread_sums`), the best's neighbours too (the best itself, at
+    no offset, adds nothing; the curvature's R describes the lobe at its sub-cell minimum): ~0
+    for a unique minimum; a shallow basin wider than the lobe, its width."""
+    C = moments.second / moments.mass
     return jnp.where(jnp.all(jnp.isfinite(C)), C, 0.0)
 
 
@@ -799,6 +918,7 @@ def tercom_fix(
     P_pv=None,
     sample_dt=0.0,
     scale_var=0.0,
+    narrow=None,
 ) -> TercomFix:
     """Correlate the profile with the map and return a fix of its last point (see module doc).
 
@@ -810,6 +930,10 @@ def tercom_fix(
     scale_var: the variance of the barometer's scale-factor error (-^2) left in the
     profile's heights; the fix carries its sensitivity to it (`H_scale`, step 4c) and gates
     with it.
+    narrow: optionally a function of a bool (this fix's search region fits
+    `narrow_window_cells`) that says whether to correlate over the narrow window; the engine
+    passes whether it holds for every track of the vmapped chunk, so the chunk takes one
+    branch. Either way the fix is the same (the cells beyond are no candidates).
     """
     p = params
     w, n = p.window_cells, p.profile_length
@@ -821,40 +945,21 @@ def tercom_fix(
         :2
     ]  # m per cell, N/E
 
-    # 1. correlation surface and candidates
+    # 1-2. correlation surface, candidates, best, uniqueness, bracketing (`_search`), over the
+    #      narrow window where `narrow` says so
     seg = -(-n // p.drift_segments)  # L, as drift_surface cuts the profile
+    allowed = None
     if p.drift_search_cells and P_pv is not None and p.metric.startswith("msd"):
         allowed = _drift_hypotheses(P_pv[2:, 2:], seg * sample_dt, cell, p)
-        J, cand, q_best = drift_surface(
-            terrain_map, lat, lon, h_meas, w, p.metric, p.drift_search_cells, p.drift_segments, allowed
-        )
-    else:
-        J, cand = correlation_surface(terrain_map, lat, lon, h_meas, w, p.metric)
-        q_best = jnp.zeros((2 * w + 1, 2 * w + 1, 2))
-    on_map = cand[w, w]  # the INS-indicated profile itself lies on the map
-    shifts = jnp.arange(-w, w + 1, dtype=jnp.float64)
-    if p.window_from_sigma:
-        m = p.min_window_cells
-        near = (jnp.abs(shifts)[:, None] <= m) & (jnp.abs(shifts)[None, :] <= m)
-        cand = cand & (_in_ellipse(P, shifts, cell, p.window_sigma_k) | near)
-    Jm = jnp.where(cand, J, jnp.inf)
-
-    # 2. best, uniqueness, bracketing, roughness
-    k = jnp.argmin(Jm)
-    a, b = k // (2 * w + 1), k % (2 * w + 1)
-    best = Jm[a, b]
-    ia, ib = jnp.arange(2 * w + 1)[:, None], jnp.arange(2 * w + 1)[None, :]
-    far = jnp.maximum(jnp.abs(ia - a), jnp.abs(ib - b)) > p.exclusion_cells
-    second = jnp.min(jnp.where(_local_minima(Jm) & far, Jm, jnp.inf))
+    surface = functools.partial(_surface, terrain_map, lat, lon, h_meas, p, allowed)
+    search_over = lambda half_width: _search(*surface(half_width), P, cell, p, w)  # noqa: E731
+    narrowed = False  # static False: the whole window, no branch
+    if narrow is not None and p.window_from_sigma and p.narrow_window_cells:
+        narrowed = narrow(_narrow_fits(P, cell, p))
+    search = _branch(narrowed, lambda: search_over(p.narrow_window_cells), lambda: search_over(w))
+    best, second = search.best, search.second
     eps = _METRIC_RESOLUTION_M if p.metric.startswith("mad") else _METRIC_RESOLUTION_M**2
     ratio = (best + eps) / (second + eps)
-    interior = (
-        (a >= 1)
-        & (a <= 2 * w - 1)
-        & (b >= 1)
-        & (b <= 2 * w - 1)
-        & jnp.all(lax.dynamic_slice(cand, (a - 1, b - 1), (3, 3)))
-    )
     roughness = jnp.std(h_meas, ddof=1)  # sigma_T and sigma_Z as in tanjax.terrain (NumPy there)
     sigma_z = jnp.std(jnp.diff(h_meas), ddof=1)
 
@@ -866,7 +971,7 @@ def tercom_fix(
     #    evaluates, so r, the geometry and the map samples below belong to the final estimate
     #    Its start: the best's drift hypothesis as a linear drift (`_hypothesis_start`; whole
     #    cells per segment: a drifted start may be a cell further off, so it reaches 2)
-    s0, d0 = _hypothesis_start(q_best[a, b], jnp.stack([shifts[a], shifts[b]]), seg)
+    s0, d0 = _hypothesis_start(search.q, (search.at - w).astype(jnp.float64), seg)
     reach = jnp.where(jnp.any(d0 != 0), 2.0, 1.0)
     steps = _GAUSS_NEWTON_STEPS if p.subcell else 0
     delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
@@ -918,7 +1023,13 @@ def tercom_fix(
         R = R + _map_error_covariance(terrain_map, lat, lon, geo.K, cell, p.map_error)
     spread = jnp.zeros((2, 2))
     if p.likelihood_spread and p.metric.startswith("msd"):
-        spread = _likelihood_spread(Jm, best, jnp.stack([a, b]), n, rho, cell, sigma_r2)
+        sums = functools.partial(_spread_sums, best=best, n=n, rho=rho, cell=cell, var=sigma_r2)
+        moments = sums(search.inner, at=search.at - (w - (search.inner.shape[0] - 1) // 2))
+        if search.ring is not None:  # nothing beyond the narrow window after a narrow search
+            none = lambda: jax.tree.map(jnp.zeros_like, moments)  # noqa: E731
+            ring = _branch(narrowed, none, lambda: sums(search.ring, at=search.at))
+            moments = jax.tree.map(jnp.add, moments, ring)
+        spread = _likelihood_spread(moments)
     R_single = R + spread  # one fix's own noise (its NIS); the filter's R counts reused samples once
     inflation = max(1.0, n / p.fix_interval_samples) if p.overlap_inflation else 1.0
     R, R_lobe = R_single * inflation, R * inflation  # the gate tests the main lobe's R
@@ -942,17 +1053,16 @@ def tercom_fix(
     # step 2's ambiguity: the best's and the _RIVALS least far local minima's residuals, each
     #    shift with its drift hypothesis laid as Gauss-Newton's start is, under the final
     #    residuals' AR(1) correlation
-    far_minima = jnp.where(_local_minima(Jm) & far, Jm, jnp.inf).ravel()
-    least, idx = _least(far_minima, min(_RIVALS, far_minima.shape[0]))
-    cells = jnp.stack([jnp.append(idx // (2 * w + 1), a), jnp.append(idx % (2 * w + 1), b)], -1)
+    cells = jnp.concatenate([search.rival_cells, search.at[None]])
+    hypotheses = jnp.concatenate([search.rival_q, search.q[None]])
 
-    def laid(cell_ij):
-        s_q, d_q = _hypothesis_start(q_best[cell_ij[0], cell_ij[1]], shifts[cell_ij], seg)
+    def laid(cell_ij, q):
+        s_q, d_q = _hypothesis_start(q, (cell_ij - w).astype(jnp.float64), seg)
         h, _, _ = _map_along(terrain_map, lat, lon, s_q - delta[:, None] * d_q, p.refine_bicubic)
         return centre(h_meas - h)
 
-    d_laid = jax.vmap(laid)(cells)
-    ambiguity = _ambiguity(d_laid[-1], d_laid[:-1], jnp.isfinite(least), rho)
+    d_laid = jax.vmap(laid)(cells, hypotheses)
+    ambiguity = _ambiguity(d_laid[-1], d_laid[:-1], jnp.isfinite(search.rivals), rho)
 
     # 5. chi-square gate
     nu = s * cell
@@ -962,8 +1072,8 @@ def tercom_fix(
 
     checks = TercomChecks(
         profile.count >= n,
-        on_map,
-        interior,
+        search.on_map,
+        search.interior,
         (ratio < p.uniqueness_ratio) & (ambiguity <= p.ambiguity_mass),
         roughness >= p.min_roughness_m,
         conditioned,
@@ -1011,7 +1121,7 @@ def tercom_fix(
         ratio=ratio,
         ambiguity=ambiguity,
         shift=s,
-        n_candidates=jnp.sum(cand),
+        n_candidates=search.n_candidates,
         roughness=roughness,
         sigma_z=sigma_z,
         checks=checks,
