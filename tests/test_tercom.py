@@ -309,6 +309,8 @@ def test_a_narrow_search_is_the_whole_windows_fix_bit_for_bit():
             assert not (region & ring).any()
             counted += 1
     assert counted > 40, counted  # the brute force checked a fair share of fitting covariances
+    # a narrow window no region fits (min_window_cells + 1 at least) is not compiled at all
+    assert TercomConfig(window_cells=W, narrow_window_cells=PARAMS.min_window_cells).params().narrow_window_cells == 0
 
 
 OFFSETS = [(7, -4), (-9, 3), (0, 0), (11, -11), (-5, 10)]

@@ -186,7 +186,7 @@ class TercomConfig:
             "(the window_sigma_k ellipse and min_window_cells) lies within it, a cell to spare, for "
             "every track the engine runs together; the cells beyond are no candidates, so the fix is "
             "the same bit for bit, at a fraction of the cost of a converged filter's fix "
-            "(0, or window_cells or more: always the whole window)",
+            "(0, min_window_cells or fewer, or window_cells or more: always the whole window)",
         },
     )
     metric: str = field(default="msd_demeaned", metadata={"choices": METRICS, "doc": "correlation metric"})
@@ -361,7 +361,10 @@ class TercomConfig:
             window_from_sigma=bool(self.window_from_sigma),
             window_sigma_k=float(self.window_sigma_k),
             min_window_cells=self.min_window_cells,
-            narrow_window_cells=self.narrow_window_cells if self.narrow_window_cells < self.window_cells else 0,
+            # a narrow window no search region fits (min_window_cells + 1 at least) would compile in vain
+            narrow_window_cells=self.narrow_window_cells
+            if self.min_window_cells < self.narrow_window_cells < self.window_cells
+            else 0,
             metric=self.metric,
             uniqueness_ratio=float(self.uniqueness_ratio),
             exclusion_cells=self.exclusion_cells,
