@@ -63,8 +63,8 @@ Hand-over (`pmf_fix`): the information that the terrain added, in information fo
 
 a N/E position fix that the filter fuses with its own prior without counting that prior
 twice. It is handed over only when the posterior is unimodal by the stated test: the total
-variation distance between p and its Gaussian approximation N(m_post, P_post) sampled on
-the grid is at most `unimodal_tv` (two separated modes of masses w, 1 - w are >= about
+variation distance between p and its Gaussian approximation N(m_post, P_post + diag(s^2) / 12)
+sampled on the grid is at most `unimodal_tv` (two separated modes of masses w, 1 - w are >= about
 min(w, 1 - w) away from any one Gaussian), and when R^-1 is positive definite with its
 least eigenvalue above 1 / max_fix_sigma_m^2. After a hand-over the caller re-initialises
 the grid from the filter's posterior (`pmf_init`, keeping the bias posterior).
@@ -143,7 +143,9 @@ class PmfConfig:
             "doc": "1-sigma of a sample's error beyond the modelled ones (baro noise, scale factor, cell spread, "
             "the map error model). 1 m: mean (e/sigma)^2 N/E 0.33-0.73 in the Table 2 rows (100 tracks a row), "
             "without the odometer 923 of 1,000 converged at 0.78 / 0.81; 0 m: 0.44-0.80 at 100 tracks, but "
-            "without the odometer 906 of 1,000 at 2.90 / 0.84 (overconfident) and 4.52 / 2.81 under the map error",
+            "without the odometer 906 of 1,000 at 2.90 / 0.84 (overconfident) and 4.52 / 2.81 under the map error; "
+            "at 128 points 0 m: 98 of 100 there at 0.85 / 3.15 (two tracks took one fix each ~490 m off where the "
+            "prior's sigma passed ~400 m: 31 m cells), the other five rows 0.46-0.85",
         },
     )
     cell_variance: bool = field(
