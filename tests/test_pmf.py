@@ -23,7 +23,7 @@ from tanjax.tan import PmfConfig, TanConfig, pmf_fix, pmf_init, pmf_moments, pmf
 CELL_M = 30.0
 SHAPE = (128, 128)
 LAT0, LON0 = np.deg2rad(39.9), np.deg2rad(32.8)
-MAP_SIGMA_M = 1.0  # the tests' map_height_sigma_m: each synthetic sample has this error beside the baro noise
+MAP_SIGMA_M = 1.0  # each synthetic sample's white error beside the baro noise, modelled as the map error's white part
 SIGMA_M = math.sqrt(0.5**2 + MAP_SIGMA_M**2)  # the sample error the tests simulate and `params` models
 
 
@@ -47,8 +47,10 @@ class _Baro:  # the fields of sensors.BaroParams that PmfConfig.params reads
 
 def params(**kw):
     """Bilinear by default here: the tests' truths and the NumPy reference sample bilinearly;
-    the likelihood's sigma is the simulated SIGMA_M."""
-    return PmfConfig(**{"interpolation": "bilinear", "map_height_sigma_m": MAP_SIGMA_M, **kw}).params(_Baro)
+    the likelihood's sigma is the simulated SIGMA_M (no allowance for unresolved cells unless
+    map_height_sigma_m is given: the simulated error is white, whatever the grid's spacing)."""
+    config = PmfConfig(**{"interpolation": "bilinear", "map_height_sigma_m": 0.0, **kw})
+    return config.params(_Baro, terrain.MapErrorModel(white_sigma_m=MAP_SIGMA_M))
 
 
 def at_cell(row, col, m=ROUGH):
@@ -104,21 +106,31 @@ def np_cell_variance(h):
     return (np.nan_to_num(d_n) ** 2 + np.nan_to_num(d_e) ** 2) / 12.0
 
 
-@pytest.mark.parametrize("cell_variance", [False, True])
-def test_against_numpy_bayes_grid(cell_variance):
+@pytest.mark.parametrize("cell_variance, n", [(False, 32), (True, 32), (True, 128)])
+def test_against_numpy_bayes_grid(cell_variance, n):
     """Sequential PMF updates with the bias marginalised per point equal the batch Bayes
     posterior p0(x) N(d(x); 0, diag(r(x)) + sigma_b^2 1 1^T) of the same grid, including the
-    grid points off the map's south edge (zero mass in both); r = sigma^2, plus each sample's
-    height spread over the point's cell with `cell_variance`."""
-    p = params(grid_points=32, span_floor_m=320.0, span_cap_m=320.0, reseed_fraction=0.0, cell_variance=cell_variance)
+    grid points off the map's south edge (zero mass in both); r = sigma^2 + the allowance
+    sigma_a^2 min(1, (2 s / d)^2) (s 20 m at 32 points over +-320 m: in full; 5 m at 128: 1/9
+    of it, on 30 m posts), plus each sample's height spread over the point's cell with
+    `cell_variance`."""
+    p = params(
+        grid_points=n,
+        span_floor_m=320.0,
+        span_cap_m=320.0,
+        reseed_fraction=0.0,
+        cell_variance=cell_variance,
+        map_height_sigma_m=0.8,
+    )
     lat, lon = at_cell(8.0, 40.0)  # 240 m from the south edge: 4 grid rows start off the map
     truth = np.array([40.0, -30.0])
     step_ne = np.array([12.0, 25.0])
     rng = np.random.default_rng(1)
     state = _init(lat, lon, np.diag([100.0**2, 80.0**2]), params=p)
     p0 = np.asarray(state.p)
-    k = np.arange(32) - 16
+    k = np.arange(n) - n // 2
     o_n, o_e = k * float(state.spacing[0]), k * float(state.spacing[1])
+    allowance = 0.8**2 * min(1.0, (2 * max(float(state.spacing[0]), float(state.spacing[1])) / CELL_M) ** 2)
     d_all, r_all = [], []
     for _ in range(25):
         new_lat, new_lon = offset_geodetic(float(state.lat), float(state.lon), *step_ne)
@@ -130,14 +142,15 @@ def test_against_numpy_bayes_grid(cell_variance):
         state = _update(state, ROUGH, h, params=p, height_var=jnp.nanvar(ROUGH.heights))
         g_lat, g_lon = offset_geodetic(c_lat, c_lon, o_n[:, None], o_e[None, :])
         rows, cols = (g_lat - LAT0) / float(ROUGH.dlat), (g_lon - LON0) / float(ROUGH.dlon)
-        h_grid = np_bilinear(np.asarray(ROUGH.heights), np.broadcast_to(rows, (32, 32)), cols)
+        h_grid = np_bilinear(np.asarray(ROUGH.heights), np.broadcast_to(rows, (n, n)), cols)
         d_all.append(h - h_grid)
         scale = _Baro.scale_factor_sigma**2 * np.var(np.asarray(ROUGH.heights))  # over the map's height spread
-        r_all.append(p.meas_var_m2 + scale + (np_cell_variance(h_grid) if cell_variance else np.zeros((32, 32))))
-    d = np.stack(d_all, -1)  # [32, 32, K]
+        spread = np_cell_variance(h_grid) if cell_variance else np.zeros((n, n))
+        r_all.append(0.5**2 + MAP_SIGMA_M**2 + scale + allowance + spread)
+    d = np.stack(d_all, -1)  # [n, n, K]
     r = np.stack(r_all, -1)
     K = d.shape[-1]
-    C = r[..., :, None] * np.eye(K) + p.bias_var_m2 * np.ones((K, K))  # [32, 32, K, K]
+    C = r[..., :, None] * np.eye(K) + p.bias_var_m2 * np.ones((K, K))  # [n, n, K, K]
     Ci = np.linalg.inv(C)
     ok = np.all(np.isfinite(d), -1)
     dd = np.where(ok[..., None], d, 0.0)

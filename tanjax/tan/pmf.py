@@ -32,13 +32,17 @@ and counted in `lost_mass`.
 
 Measurement (`pmf_update`): a terrain sample h (baro height, lag removed, minus the sensor
 height, as for TERCOM) against the map at every grid point; with d = h - h_map(x),
-S = v_b + sigma^2, sigma^2 = baro noise^2 + map sigma^2 + sigma_sf^2 var(h_map) (the
-barometer's scale factor, which the grid does not estimate: its error sf h follows the
+S = v_b + sigma^2, sigma^2 = baro noise^2 + the map error's white sigma^2 + sigma_sf^2 var(h_map)
+(the barometer's scale factor, which the grid does not estimate: its error sf h follows the
 height, and the bias takes up only its mean; var over the map's heights, the ground's own
-where the map error is drawn per track: the factor scales the true height) (+ the height's
-spread over the point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change over one spacing,
-with `cell_variance`: a point stands for its whole cell, and a coarse grid over steep
-terrain misses the truth's height by up to |grad h| s / 2):
+where the map error is drawn per track: the factor scales the true height) + sigma_a^2
+min(1, (2 s / d)^2) (the allowance `map_height_sigma_m` for what the grid does not resolve:
+in full where the spacing s is at least half the map's post spacing d on either axis (s / d
+the larger of the axes' ratios), for then the grid's central differences span posts and the
+cell spread below misses the map's height between them; falling as (2 s / d)^2 on a finer grid)
+(+ the height's spread over the point's cell, (dh_N^2 + dh_E^2) / 12 with dh the change
+over one spacing, with `cell_variance`: a point stands for its whole cell, and a coarse grid
+over steep terrain misses the truth's height by up to |grad h| s / 2):
 
     p(x) <- p(x) N(d; mu_b, S),  mu_b <- mu_b + v_b / S (d - mu_b),  v_b <- v_b sigma^2 / S,
 
@@ -140,12 +144,13 @@ class PmfConfig:
         metadata={
             "min": 0.0,
             "max": 1000.0,
-            "doc": "1-sigma of a sample's error beyond the modelled ones (baro noise, scale factor, cell spread, "
-            "the map error model). 1 m: mean (e/sigma)^2 N/E 0.33-0.73 in the Table 2 rows (100 tracks a row), "
-            "without the odometer 923 of 1,000 converged at 0.78 / 0.81; 0 m: 0.44-0.80 at 100 tracks, but "
-            "without the odometer 906 of 1,000 at 2.90 / 0.84 (overconfident) and 4.52 / 2.81 under the map error; "
-            "at 128 points 0 m: 98 of 100 there at 0.85 / 3.15 (two tracks took one fix each ~490 m off where the "
-            "prior's sigma passed ~400 m: 31 m cells), the other five rows 0.46-0.85",
+            "doc": "1-sigma of a sample's error that the grid does not resolve, beyond the modelled ones (baro "
+            "noise, scale factor, cell spread, the map error model): in full where the grid's spacing s is at "
+            "least half the map's posts d, times min(1, (2 s / d)^2) on a finer grid (module doc). Without the "
+            "odometer the coarse grids need it: at 0 m (everywhere) 98 of 100 converged there at 0.85 / 3.15 mean "
+            "(e/sigma)^2 N / E (two tracks took one fix each ~490 m off on 31 m cells), scaled by (s / d)^2 "
+            "(with a 40 m floor) 97 at 1.50 / 10.73 (false fixes on ~20 m cells); in full at every spacing, the "
+            "Terrain 2 rows were cautious (0.35-0.39)",
         },
     )
     cell_variance: bool = field(
@@ -197,7 +202,8 @@ class PmfConfig:
             blur=self.blur,
             kernel_radius=self.kernel_radius,
             interpolation=self.interpolation,
-            meas_var_m2=float(noise**2 + self.map_height_sigma_m**2 + map_error.white_sigma_m**2),
+            meas_var_m2=float(noise**2 + map_error.white_sigma_m**2),
+            allowance_var_m2=float(self.map_height_sigma_m**2),
             cell_variance=bool(self.cell_variance),
             scale_var=0.0 if baro is None else float(baro.scale_factor_sigma) ** 2,
             bias_var_m2=float(self.bias_sigma_m**2 + c2),
@@ -209,7 +215,8 @@ class PmfConfig:
 
 class PmfParams(NamedTuple):
     """Static (hashable) PMF parameters, from `PmfConfig.params()`: meas_var_m2 is the
-    variance of one terrain sample about the biased map, scale_var the barometer's scale
+    variance of one terrain sample about the biased map, allowance_var_m2 the allowance for
+    what the grid does not resolve (times min(1, (2 s / d)^2)), scale_var the barometer's scale
     factor variance (-, times the map's height variance at the update), cell_variance whether
     each point's height spread over its cell adds to it, bias_q_m2_per_s the bias's random
     walk rate, min_gain_info the least eigenvalue of R^-1 (m^-2) for a hand-over."""
@@ -224,6 +231,7 @@ class PmfParams(NamedTuple):
     kernel_radius: int
     interpolation: str
     meas_var_m2: float
+    allowance_var_m2: float
     cell_variance: bool
     scale_var: float
     bias_var_m2: float
@@ -507,6 +515,12 @@ def _cell_variance(h, on_map):
     return (d_n * d_n + d_e * d_e) / 12.0
 
 
+def _unresolved(spacing, post_spacing):
+    """min(1, (2 s / d)^2), s / d the larger of the axes' grid spacing over the map's post
+    spacing: the share of the allowance that the grid does not resolve (module doc)."""
+    return jnp.minimum(1.0, (2.0 * jnp.max(spacing / jnp.asarray(post_spacing))) ** 2)
+
+
 def pmf_update(
     state: PmfState, terrain_map: terrain.TerrainMap, h_meas, params: PmfParams, height_var, enabled=True
 ) -> PmfState:
@@ -518,6 +532,7 @@ def pmf_update(
     d = h_meas - jnp.where(on_map, h_map, 0.0)
     r = params.meas_var_m2 + params.scale_var * height_var  # the scale factor over the heights
     r = r + (_cell_variance(h_map, on_map) if params.cell_variance else 0.0)
+    r = r + params.allowance_var_m2 * _unresolved(state.spacing, terrain_map.spacing_m)
     S = state.bias_var + r
     nu = d - state.bias_mean
     logw = jnp.where(on_map & (state.p > 0), jnp.log(state.p) - 0.5 * nu * nu / S - 0.5 * jnp.log(S), -jnp.inf)
