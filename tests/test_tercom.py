@@ -571,12 +571,21 @@ def test_search_ellipse_and_chi2_gate():
     assert fx.accepted[1]
     np.testing.assert_allclose(fx.R[1], R, rtol=1e-9, atol=1e-9)  # + sigma_r^2 A^-1 ~ 1e-21
     np.testing.assert_allclose(fx.innovation[1], nu, rtol=1e-9)
-    # the height fix at the fix position with its covariance: D = -h, e_h = g . e_ne + e_map
-    g = np.asarray(terrain.gradient(ROUGH, fx.lat[1], fx.lon[1])[0])
-    np.testing.assert_allclose(fx.h[1], np.asarray(terrain.height(ROUGH, fx.lat[1], fx.lon[1])[0]), atol=1e-9)
-    np.testing.assert_allclose(fx.h[1], h[-1], atol=1e-6)
+    # the height fix at the fix position with its covariance: D = -h, e_h = g . e_ne + w + e_map,
+    # the map's moments over the fix's own R (terrain.height_moments: tested against a plane and
+    # a bowl in test_terrain_map.py) with their regression slope g and plane-fit residual w
+    mom = terrain.height_moments(ROUGH, fx.lat[1], fx.lon[1], h[-1], R)
+    g = np.asarray(mom.slope)
+    np.testing.assert_allclose(fx.h[1], float(mom.mean), atol=1e-9)
     np.testing.assert_allclose(fx.R_ned[1][:2, 2], -R @ g, rtol=1e-9)
-    np.testing.assert_allclose(fx.R_ned[1][2, 2], g @ R @ g + WHOLE.map_height_sigma_m**2, rtol=1e-9)
+    var_h = g @ R @ g + float(mom.residual_var)  # a perfect map; the allowance is the map-height update's
+    np.testing.assert_allclose(fx.R_ned[1][2, 2], var_h, rtol=1e-9)
+    assert float(mom.residual_var) > 0.0  # ROUGH is no plane over R's 10 m
+    # the map's interpolation variance adds to the height's variance alone
+    one = jax.tree.map(lambda x: x[1], prof)
+    fx_i = jax.jit(tercom_fix, static_argnums=2)(ROUGH, one, WHOLE, jnp.eye(2) * sigmas[1] ** 2, interp_var=0.04)
+    np.testing.assert_allclose(fx_i.R_ned[2, 2], var_h + 0.04, rtol=1e-9)
+    np.testing.assert_allclose(fx_i.R_ned[:2], fx.R_ned[1][:2], rtol=1e-9, atol=1e-9)
 
 
 def _cosines():
@@ -753,10 +762,12 @@ def test_fix_carries_its_misregistration(fit_drift):
             assert np.linalg.norm(H_acc[:2] @ a) > 3.0 or not a.any()
         elif not a.any():
             assert np.linalg.norm(residual - dp) < 0.1, residual - dp
-        # the D rows: the map height at a fix off by delta is g^T delta off (g the last point's gradient)
-        g = np.asarray(terrain.gradient(ROUGH, fix.lat, fix.lon)[0])
-        np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-9, atol=1e-12)
+        # the D rows: the map height at a fix off by delta is g^T delta off (g the map's regression
+        # slope over the fix's own R, terrain.height_moments; recomputed here outside the jitted
+        # fix, its 49-node sums round differently: 5e-9 relative seen, rtol 1e-7)
+        g = np.asarray(terrain.height_moments(ROUGH, fix.lat, fix.lon, h[-1], fix.R).slope)
+        np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-7, atol=1e-12)
 
 
 @pytest.mark.parametrize("fit_drift", [False, True])
@@ -794,8 +805,8 @@ def test_fix_carries_its_scale_factor_sensitivity(fit_drift):
         moved, _ = residual(ds)
         assert np.linalg.norm(moved - base - H_scale[:2] * ds) < 0.1, (moved - base, H_scale[:2] * ds)
     assert np.linalg.norm(H_scale[:2] * 0.02) > 0.3
-    g = np.asarray(terrain.gradient(ROUGH, fx0.lat, fx0.lon)[0])
-    np.testing.assert_allclose(H_scale[2], -H_scale[:2] @ g, rtol=1e-9, atol=1e-12)
+    g = np.asarray(terrain.height_moments(ROUGH, fx0.lat, fx0.lon, h[-1], fx0.R).slope)  # as above: rtol 1e-7
+    np.testing.assert_allclose(H_scale[2], -H_scale[:2] @ g, rtol=1e-7, atol=1e-12)
 
 
 def test_integrity_monitor_reopens_after_gate_only_failures():

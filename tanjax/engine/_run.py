@@ -74,8 +74,9 @@ def simulate_truth(config: Config, ground=None) -> World:
     return World(truth=truth, terrain_map=terrain_map, ground=ground)
 
 
-def build_params(config: Config, terrain_map) -> Params:
-    """SI model parameters from a validated config."""
+def build_params(config: Config, terrain_map, ground=None) -> Params:
+    """SI model parameters from a validated config; `ground` (default: the map) is the
+    surface the truth drives on, whose bilinear-against-bicubic variance the methods take."""
     imu = config.imu.params()
     baro = config.baro.params()
     odometer = config.odometer.params()
@@ -93,7 +94,10 @@ def build_params(config: Config, terrain_map) -> Params:
             0.0 if terrain_map is None else float(np.nanvar(np.asarray(terrain_map.heights))), dtype=jnp.float64
         ),
         terrain_interp_var=jnp.asarray(
-            0.0 if terrain_map is None else terrain.interpolation_var(terrain_map.heights), dtype=jnp.float64
+            0.0
+            if terrain_map is None
+            else terrain.interpolation_var((terrain_map if ground is None else ground).heights),
+            dtype=jnp.float64,
         ),
         sensor_height_m=jnp.asarray(config.scenario.sensor_height_m, dtype=jnp.float64),
     )
@@ -115,7 +119,7 @@ def compile_tracks(config: Config, world: World) -> tuple[Programs, Shared, Para
     """The programs and their inputs for one config: (Programs, Shared, Params)."""
     schedule = make_schedule(config, world.truth, world.terrain_map)
     progs = programs(schedule, method_params(config))
-    return progs, shared_inputs(config, world.truth, schedule), build_params(config, world.terrain_map)
+    return progs, shared_inputs(config, world.truth, schedule), build_params(config, world.terrain_map, world.ground)
 
 
 class Recorder:

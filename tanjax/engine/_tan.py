@@ -122,7 +122,8 @@ def _laid_heights(profile, est, params):
 def _map_height(est, method, params, enabled):
     """The altitude from the map under the INS position where no height fix was taken: the
     map's height moments over the filter's N/E covariance widened to `map_height_region_sigmas`
-    k (k^2 P), R their remainder plus the height fix's `map_height_var`."""
+    k (k^2 P), R their remainder plus `map_height_var` (the allowance `map_height_sigma_m`: the
+    regression is over a region widened for a filter that may be sigmas off, not its error)."""
     nav = est.nav
     region = method.map_height_region_sigmas**2 * est.P[:2, :2]
     moments = terrain.height_moments(params.terrain, nav.lat, nav.lon, nav.h, region)
@@ -145,7 +146,15 @@ def _tercom_fix(method, profile, est, truth, enabled, params, sample_dt, all_tra
     scale_var = est.P[filt.BARO_SCALE, filt.BARO_SCALE][0, 0] + white_scale
     laid = _laid_heights(profile, est, params)
     fix = tan.tercom_fix(
-        params.terrain, laid, method, est.P[:2, :2], est.P[ne][:, ne], sample_dt, scale_var, narrow=all_tracks
+        params.terrain,
+        laid,
+        method,
+        est.P[:2, :2],
+        est.P[ne][:, ne],
+        sample_dt,
+        scale_var,
+        narrow=all_tracks,
+        interp_var=params.terrain_interp_var,
     )
     nav_prior = est.nav
     H_err = fix.H_acc @ filt.horizontal_acceleration_jacobian(est.nav)  # the acceleration misregistration

@@ -67,7 +67,9 @@ def _prepare(point: Point, worlds: _Worlds) -> _Prepared:
     world = worlds.world(c)
     schedule = engine.make_schedule(c, world.truth, world.terrain_map)
     shared = engine.shared_inputs(c, world.truth, schedule)
-    return _Prepared(point, schedule, shared, engine.build_params(c, world.terrain_map), world.ground, world.truth)
+    return _Prepared(
+        point, schedule, shared, engine.build_params(c, world.terrain_map, world.ground), world.ground, world.truth
+    )
 
 
 def _shape_key(p: _Prepared):

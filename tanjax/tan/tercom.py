@@ -113,9 +113,12 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
 A rejected fix is inert: lat, lon = the INS last point (zero innovation), R = 1e12 m^2 I,
 h = the last measured height, all finite: the filter masks its update with `accepted`
 (`height_accepted` for the height), and even an unmasked update would be negligible.
-The optional height fix is the map height at the fix position, with
-var_h = g^T R g + map_height_sigma_m^2 (+ the map error's variance) and cov(N/E, D) = -R g in `R_ned` (D = -h); the map
-gives the terrain height: the engine adds the sensor height above the ground.
+The optional height fix is the map's height moments at the fix position over the fix's own
+error R (`terrain.height_moments`: mean h, regression slope g, plane-fit residual var_w), with
+var_h = g^T R g + var_w + var_i (+ the map error's variance), var_i the
+bilinear map against the bicubic ground (`interp_var`, the engine's `terrain.interpolation_var`),
+and cov(N/E, D) = -R g in `R_ned` (D = -h); the map gives the terrain height: the engine adds the
+sensor height above the ground.
 """
 
 import functools
@@ -332,12 +335,14 @@ class TercomConfig:
         metadata={
             "min": 0.0,
             "max": 1e3,
-            "doc": "1-sigma of the map's height under the vehicle beyond the fix's own N/E error (g^T R g), "
-            "the map-height update's regression and the map error model's variance, in the height fix and "
-            "the map-height update: the bicubic ground minus the bilinear map TERCOM reads, 0.05-0.42 m rms "
-            "along the routes measured (README); at 3 m the down sigma was twice the error (mean (e/sigma)^2 "
-            "D 0.3-0.4); with the map-height update (over 1 sigma) at 1 m Table 2's D 0.39-0.58, at 0.5 m "
-            "0.40-0.84; over 2 sigma at 0.5 m 0.41-0.68",
+            "doc": "1-sigma added to the map-height update's regression residual (with the map error "
+            "model's variance): the regression is over the filter's covariance widened to "
+            "map_height_region_sigmas, for a filter that may be sigmas off, so its residual is not the "
+            "update's error; at 3 m the down sigma was twice the error (D 0.3-0.4); at 1 m Table 2's D "
+            "0.39-0.58; with the interpolation variance in its place on a sigma_T 3 m map (tests) D 0.36. "
+            "The height fix takes none: it is linearised over the fix's own R (terrain.height_moments) "
+            "with the map's bilinear-against-bicubic variance (terrain.interpolation_var); with this "
+            "allowance there instead Table 2's D was 0.43-0.77 (README)",
         },
     )
 
@@ -425,9 +430,8 @@ class TercomParams(NamedTuple):
 
     @property
     def map_height_var(self) -> float:
-        """The map height's variance beyond what a fix or regression knows (m^2): the
-        allowance map_height_sigma_m^2 plus the map error model's variance; the height fix's
-        and the map-height update's."""
+        """The map-height update's variance beyond its regression (m^2): the allowance
+        map_height_sigma_m^2 plus the map error model's variance."""
         return self.map_height_sigma_m**2 + self.map_error.variance_m2
 
 
@@ -922,6 +926,7 @@ def tercom_fix(
     sample_dt=0.0,
     scale_var=0.0,
     narrow=None,
+    interp_var=0.0,
 ) -> TercomFix:
     """Correlate the profile with the map and return a fix of its last point (see module doc).
 
@@ -933,6 +938,8 @@ def tercom_fix(
     scale_var: the variance of the barometer's scale-factor error (-^2) left in the
     profile's heights; the fix carries its sensitivity to it (`H_scale`, step 4c) and gates
     with it.
+    interp_var: the variance of the map's bilinear surface against the ground's bicubic one (m^2),
+    in the height fix's noise (the engine passes `terrain.interpolation_var` of the map).
     narrow: optionally a function of a bool (this fix's search region fits
     `narrow_window_cells`) that says whether to correlate over the narrow window; the engine
     passes whether it holds for every track of the vmapped chunk, so the chunk takes one
@@ -1089,10 +1096,12 @@ def tercom_fix(
     lon_f = jnp.where(accepted, lon_n + s[1] * terrain_map.dlon, lon_n)
     R = jnp.where(accepted, R, _REJECTED_VAR_M2 * jnp.eye(2))
     R_lobe = jnp.where(accepted, R_lobe, _REJECTED_VAR_M2 * jnp.eye(2))
-    height_accepted = accepted & ok_along[-1] & p.height_fix
-    g_f = jnp.where(height_accepted, g_along[-1], 0.0)
+    # the map height at the fix, linearised statistically over the fix's own error (moments)
+    moments = terrain.height_moments(terrain_map, lat_f, lon_f, h_n, jnp.where(accepted, R, 0.0))
+    height_accepted = accepted & ok_along[-1] & moments.on_map & p.height_fix
+    g_f = jnp.where(height_accepted, moments.slope, 0.0)
     Rg = R @ g_f
-    var_h = g_f @ Rg + p.map_height_var
+    var_h = g_f @ Rg + moments.residual_var + p.map_error.variance_m2 + interp_var
     var_h = jnp.where(height_accepted, var_h, _REJECTED_VAR_M2)
     R_ned = jnp.block([[R, -Rg[:, None]], [-Rg[None, :], var_h[None, None]]])
     # residual (INS minus fix, NED) sensitivity to the N/E velocity error: -L for N/E; the
@@ -1106,7 +1115,7 @@ def tercom_fix(
     return TercomFix(
         lat=lat_f,
         lon=lon_f,
-        h=jnp.where(height_accepted, h_along[-1], h_n),
+        h=jnp.where(height_accepted, moments.mean, h_n),
         R=R,
         R_ned=R_ned,
         accepted=accepted,

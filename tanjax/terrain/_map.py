@@ -193,11 +193,13 @@ def height_moments(m: TerrainMap, lat, lon, h, P, order: int = 7) -> HeightMomen
     hs, ok = height(m, lat + dlat, lon + dlon)
     on_map = jnp.all(ok)
     hs = jnp.where(ok, hs, 0.0)
-    mean = w @ hs
+    # sums as elementwise products reduced over the nodes, not dots: a vmapped dot becomes a
+    # matrix product whose summation order follows the batch size (bits across chunkings)
+    mean = jnp.sum(w * hs)
     d = hs - mean
-    c = (w * d) @ u
+    c = jnp.sum((w * d)[:, None] * jnp.asarray(u), axis=0)
     b = jnp.stack([c[0] / L[0, 0] - L[1, 0] * c[1] / (L[0, 0] * L[1, 1]), c[1] / L[1, 1]])  # L^-T c
-    var = jnp.maximum(w @ (d * d) - c @ c, 0.0)
+    var = jnp.maximum(jnp.sum(w * d * d) - jnp.sum(c * c), 0.0)
     return HeightMoments(mean, b, var, on_map)
 
 
