@@ -283,7 +283,8 @@ class TercomConfig:
             "map (sigma_T 100 m, navigation grade, 400 tracks, ~4,390 fixes) the accepted fixes' mean N error "
             "is -0.26 +- 0.02 m bilinear, +0.01 +- 0.02 m bicubic; but on Terrain 1 with the low-grade IMU "
             "(100 tracks, seeds 3 / 11 / 12) bicubic leaves the filter more confident in N, mean (e/sigma)^2 "
-            "3.55 / 4.03 / 2.31 against 2.23 / 1.93 / 1.99: the bilinear default until that row's fixes are "
+            "3.55 / 4.03 / 2.31 against 2.23 / 1.93 / 1.99 (with the height fix over R: 1.61 / 2.09 / 1.59 against "
+            "1.44 / 1.42 / 1.22): the bilinear default until that row's fixes are "
             "honest without the representation error's help",
         },
     )
