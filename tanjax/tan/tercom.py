@@ -939,12 +939,12 @@ def tercom_fix(
     scale_var: the variance of the barometer's scale-factor error (-^2) left in the
     profile's heights; the fix carries its sensitivity to it (`H_scale`, step 4c) and gates
     with it.
-    interp_var: the variance of the map's bilinear surface against the ground's bicubic one (m^2),
-    in the height fix's noise (the engine passes `terrain.interpolation_var` of the map).
     narrow: optionally a function of a bool (this fix's search region fits
     `narrow_window_cells`) that says whether to correlate over the narrow window; the engine
     passes whether it holds for every track of the vmapped chunk, so the chunk takes one
     branch. Either way the fix is the same (the cells beyond are no candidates).
+    interp_var: the variance of the map's bilinear surface against the ground's bicubic one (m^2),
+    in the height fix's noise (the engine passes `terrain.interpolation_var` of the ground).
     """
     p = params
     w, n = p.window_cells, p.profile_length
