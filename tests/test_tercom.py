@@ -724,6 +724,11 @@ def test_config():
         TercomConfig(window_cells=5, exclusion_cells=2, min_window_cells=6)
 
 
+def _height_slope(fix):
+    """The slope g of a fix's height, from its covariance with the N/E fix: R_ned[:2, 2] = -R g."""
+    return -np.linalg.solve(np.asarray(fix.R, np.float64), np.asarray(fix.R_ned)[:2, 2])
+
+
 @pytest.mark.parametrize("fit_drift", [False, True])
 def test_fix_carries_its_misregistration(fit_drift):
     """A profile laid by an INS whose velocity is wrong by dv and whose acceleration is wrong
@@ -762,12 +767,12 @@ def test_fix_carries_its_misregistration(fit_drift):
             assert np.linalg.norm(H_acc[:2] @ a) > 3.0 or not a.any()
         elif not a.any():
             assert np.linalg.norm(residual - dp) < 0.1, residual - dp
-        # the D rows: the map height at a fix off by delta is g^T delta off (g the map's regression
-        # slope over the fix's own R, terrain.height_moments; recomputed here outside the jitted
-        # fix, its 49-node sums round differently: 5e-9 relative seen, rtol 1e-7)
-        g = np.asarray(terrain.height_moments(ROUGH, fix.lat, fix.lon, h[-1], fix.R).slope)
-        np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-7, atol=1e-12)
-        np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-7, atol=1e-12)
+        # the D rows: the map height at a fix off by delta is g^T delta off, g the height fix's own
+        # slope, read back from cov(N/E, D) = -R g (that g is the moments' regression slope over R:
+        # test_search_ellipse_and_chi2_gate)
+        g = _height_slope(fix)
+        np.testing.assert_allclose(H_vel[2], -H_vel[:2].T @ g, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(H_acc[2], -H_acc[:2].T @ g, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("fit_drift", [False, True])
@@ -805,8 +810,8 @@ def test_fix_carries_its_scale_factor_sensitivity(fit_drift):
         moved, _ = residual(ds)
         assert np.linalg.norm(moved - base - H_scale[:2] * ds) < 0.1, (moved - base, H_scale[:2] * ds)
     assert np.linalg.norm(H_scale[:2] * 0.02) > 0.3
-    g = np.asarray(terrain.height_moments(ROUGH, fx0.lat, fx0.lon, h[-1], fx0.R).slope)  # as above: rtol 1e-7
-    np.testing.assert_allclose(H_scale[2], -H_scale[:2] @ g, rtol=1e-7, atol=1e-12)
+    g = _height_slope(fx0)  # as above
+    np.testing.assert_allclose(H_scale[2], -H_scale[:2] @ g, rtol=1e-9, atol=1e-12)
 
 
 def test_integrity_monitor_reopens_after_gate_only_failures():
