@@ -168,6 +168,27 @@ def test_bank_collapses_onto_the_member_nearest_the_truth():
     assert err @ np.linalg.solve(np.asarray(fix.R), err) < 3.0**2 * 2
 
 
+def test_bank_shift_keeps_the_hand_over_where_it_was():
+    """Another aid moving the INS by d during the acquisition moves every member's correction
+    and every seed's by -d (`bank_shift`): the hand-over's fix, INS + z, its R and its winner
+    stay where they were. A seed left behind puts the information gain's prior d off:
+    z = R (P_post^-1 c - P_seed^-1 c0) then moves by -R P_post^-1 d, not -d (here ~0.2 m
+    of d = 43 m: the seed 100 m wide, the winner a few metres)."""
+    north, east = ((np.arange(N) - N // 2)[:, None] * CELL, (np.arange(N) - N // 2)[None, :] * CELL)
+    bump = lambda n0, e0, width: np.exp(-((north - n0) ** 2 + (east - e0) ** 2) / (2 * width**2))
+    m = _map(60.0 * bump(250.0, -300.0, 250.0) + 25.0 * bump(-300.0, 300.0, 200.0))
+    bank = _run_bank(m, np.array([150.0 / np.sqrt(2)] * 2), np.diag([100.0**2, 100.0**2]))
+    d = jnp.array([37.0, -21.0])
+    fix, moved = sitan.bank_fix(bank, PARAMS), sitan.bank_fix(sitan.bank_shift(bank, d), PARAMS)
+    assert bool(fix.collapsed) and bool(moved.collapsed) and int(moved.best) == int(fix.best)
+    # z is a difference of information-weighted means of ~100 m: round-off ~1e-12 m
+    np.testing.assert_allclose(np.asarray(moved.correction), np.asarray(fix.correction - d), rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(np.asarray(moved.R), np.asarray(fix.R))
+    left_behind = bank._replace(correction=bank.correction.at[:, :2].add(-d))  # the seeds not moved
+    off = np.asarray(sitan.bank_fix(left_behind, PARAMS).correction - (fix.correction - d))
+    assert np.linalg.norm(off) > 0.01  # the check above would see it
+
+
 def test_bank_estimates_a_height_offset_and_still_collapses_onto_the_truth():
     """The same feature, the filter's height 8 m high (2 sigma of a 4 m barometer bias; the
     members' height prior is the filter's 4 m): every member's innovations carry the offset,

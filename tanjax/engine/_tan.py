@@ -300,16 +300,17 @@ def _ne_moved(after, before):
 
 def _sitan_sample(method, st: SitanTrack, s: Sample, params):
     """Every epoch: the bank's hypotheses are absolute positions, so the aids' correction of
-    the INS is taken out of their corrections, and the prediction's covariance growth is
-    accumulated. At a sample epoch, acquiring: every bank member's update; tracking: the
-    filter's own update with the terrain sample (zero clearance: the INS height minus the
-    sensor height is the ground's) about the stochastic plane, where it is informative, and
-    its NIS for the lock monitor."""
+    the INS is taken out of their corrections and their seeds' (`bank_shift`), and the
+    prediction's covariance growth is accumulated. At a sample epoch, acquiring: every bank
+    member's update; tracking: the filter's own update with the terrain sample (zero
+    clearance: the INS height minus the sensor height is the ground's) about the stochastic
+    plane, where it is informative, and its NIS for the lock monitor."""
     est = s.estimate
     z = est.nav.h - params.sensor_height_m  # zero clearance: the INS's ground height
-    bank = st.bank._replace(correction=st.bank.correction.at[:, :2].add(-_ne_moved(est, s.predicted)))
     st = st._replace(
-        bank=bank, q=st.q + s.predicted.P[:2, :2] - s.start.P[:2, :2], step=st.step + est.nav.v_ned[:2] * s.dt
+        bank=tan.sitan.bank_shift(st.bank, _ne_moved(est, s.predicted)),
+        q=st.q + s.predicted.P[:2, :2] - s.start.P[:2, :2],
+        step=st.step + est.nav.v_ned[:2] * s.dt,
     )
     done = dict(q=jnp.zeros((2, 2)), step=jnp.zeros(2))
 

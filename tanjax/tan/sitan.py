@@ -232,6 +232,14 @@ def bank_init(P_ne, height_var, params: SitanParams) -> Bank:
     return Bank(correction, P, correction, P, jnp.zeros(b * b))
 
 
+def bank_shift(bank: Bank, d_ne) -> Bank:
+    """The INS moved by d_ne (m, N/E: another aid's correction of it): every member's and
+    every seed's correction moves by -d_ne, so the members' absolute positions, and the
+    hand-over's information gain, stay where they were."""
+    move = lambda c: c.at[:, :2].add(-d_ne)  # noqa: E731
+    return bank._replace(correction=move(bank.correction), seed_correction=move(bank.seed_correction))
+
+
 def bank_predict(bank: Bank, Q_ne) -> Bank:
     """The growth Q_ne of the N/E position error over an interval, for every member (the seeds
     grow with them, so the hand-over's information gain stays that of the terrain). The height
