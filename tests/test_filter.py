@@ -379,6 +379,42 @@ def test_update_matches_numpy_reference_and_masks_rows(full_R):
     )
 
 
+def test_update_with_a_true_variance_keeps_the_gain_and_takes_its_covariance():
+    """With R_true each row's gain stays R's and the covariance is the Joseph form's with
+    R_true, row after row (NumPy): K_i = P h_i^T / (h_i P h_i^T + R_i), dx += K_i (r_i - h_i dx),
+    P <- (I - K_i h_i) P (I - K_i h_i)^T + R_true_i K_i K_i^T, each row's gain from the covariance
+    the rows before left. A single row keeps the update's state correction, S and gate bit for
+    bit; R_true = R gives the update without it bit for bit. Tolerance 1e-9 relative, as the
+    reference test above."""
+    est = moving_estimate(8)
+    rng = np.random.default_rng(8)
+    H = jnp.asarray(rng.normal(size=(3, N)))
+    R = jnp.array([4.0, 2.0, 9.0])
+    R_true = jnp.array([1.0, 2.0, 0.25])
+    r = jnp.asarray(rng.normal(size=3))
+    p = params(gate_probability=1.0)
+    update = jax.jit(lambda lin: filt.error_update(est, lin, True, p))
+    out, _ = update(filt.Linearized(r, H, R, jnp.ones(3, bool), R_true=R_true))
+    P, dx = np.asarray(est.P), np.zeros(N)
+    for h, r_i, var, var_true in zip(np.asarray(H), np.asarray(r), np.asarray(R), np.asarray(R_true)):
+        K = P @ h / (h @ P @ h + var)
+        dx = dx + K * (r_i - h @ dx)
+        A = np.eye(N) - np.outer(K, h)
+        P = A @ P @ A.T + var_true * np.outer(K, K)
+    np.testing.assert_allclose(out.P, P, rtol=1e-9, atol=1e-9 * np.abs(P).max())
+    ref = jax.jit(filt.feedback)(est, jnp.asarray(dx), est.P, p)
+    for a, b_ in zip(jax.tree.leaves(out._replace(P=est.P)), jax.tree.leaves(ref)):
+        np.testing.assert_allclose(a, b_, rtol=1e-9, atol=1e-12)
+    one = lambda **kw: update(filt.Linearized(r[:1], H[:1], R[:1], jnp.ones(1, bool), **kw))  # noqa: E731
+    (single, info), (plain, plain_info) = one(R_true=R_true[:1]), one()
+    for a, b_ in zip(jax.tree.leaves(single._replace(P=est.P)), jax.tree.leaves(plain._replace(P=est.P))):
+        np.testing.assert_array_equal(a, b_)
+    np.testing.assert_array_equal(info.S, plain_info.S)
+    assert bool(info.accepted) and float(np.trace(np.asarray(single.P))) < float(np.trace(np.asarray(plain.P)))
+    same, _ = one(R_true=R[:1])
+    assert all(np.array_equal(a, b_) for a, b_ in zip(jax.tree.leaves(same), jax.tree.leaves(plain)))
+
+
 def test_gate_and_enabled_mask():
     """A disabled update or one outside the chi-square gate returns the estimate bit for
     bit; the gate threshold is the chi2 quantile for the number of valid rows; a NaN

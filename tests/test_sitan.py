@@ -92,6 +92,28 @@ def test_misfit_is_counted_once_per_span_along_the_track():
         np.testing.assert_allclose(counted, n_c * white + 0.25, rtol=1e-12)
 
 
+def test_covariance_takes_the_misfit_at_the_filters_own_spread():
+    """local_var = n_c sigma_fit^2 s + interp_var, s = sqrt(tr P / tr P_w): all of the misfit
+    where P spans at least min_span_m (s = 1), the fraction s where the fit was widened (a
+    converged filter: 3 / 2 m sigmas against the 15 m of min_span_m / k); the tracking row's R
+    holds the widened misfit and its R_true the local one (NumPy, round-off)."""
+    m = _map(terrain.fractal_heights((N, N), CELL, 40.0, 600.0, seed=2))
+    lat, lon = (float(x) for x in map_centre(m))
+    step = jnp.array([0.0, CELL])
+    wide = sitan.plane_fit(m, lat, lon, jnp.diag(jnp.array([200.0**2, 50.0**2])), PARAMS, step, 0.25)
+    np.testing.assert_array_equal(wide.local_var, wide.residual_var)
+    P = np.diag([3.0**2, 2.0**2])
+    narrow = sitan.plane_fit(m, lat, lon, jnp.asarray(P), PARAMS, step, 0.25)
+    floor = (PARAMS.min_span_m / PARAMS.plane_sigma_k) ** 2  # the widened variance per axis
+    s = np.sqrt(np.trace(P) / (2 * floor))
+    misfit = float(narrow.residual_var) - 0.25
+    assert misfit > 0.1  # 30 m half-spans of a rough map: a misfit to scale
+    np.testing.assert_allclose(float(narrow.local_var), s * misfit + 0.25, rtol=1e-12)
+    lin = sitan.tracking_measurement(narrow, 400.0, filt.N_STATES, PARAMS)
+    np.testing.assert_allclose(lin.R, [PARAMS.measurement_var + float(narrow.residual_var)], rtol=1e-15)
+    np.testing.assert_allclose(lin.R_true, [PARAMS.measurement_var + float(narrow.local_var)], rtol=1e-15)
+
+
 def test_member_update_is_the_linear_kalman_update_of_its_position_and_height():
     """On a plane a member's update is the linear Kalman update of its state (N/E correction,
     height correction) with H = (g_N, g_E, -1) and nu = a(member) - z - dh, to round-off

@@ -34,6 +34,17 @@ surface against the bicubic one through the same posts (`terrain.interpolation_v
 0.006-0.09 m^2 on the Table 2 maps), the surface the simulated ground is. It is applied only
 when the plane carries information, g^T P_NE g > min_information R: on flat ground never.
 
+The gain and the covariance take the misfit at two scales. A converged filter's plane is fitted
+over the widened span (`min_span_m`), whose misfit overstates the linearisation error at the
+filter's own spread; taken in R as it is, it left the filter cautious on the paper's terrains
+(mean (e/sigma)^2 0.33-0.48 in N or E), and taken smaller in the gain, tracking chased the noise
+(errors 2-10 times larger, overconfident). So the gain keeps R, and the Joseph form, valid for any
+gain, gives the covariance with R_true = sigma_map^2 + n_c sigma_fit^2 s + sigma_interp^2,
+s = sqrt(tr P_NE / tr P_w) <= 1 the filter's spread against the widened one (`Linearized.R_true`).
+The linearisation error of a surface of kinks or curvature falls faster than s (as s^3 or s^4 in
+variance); the linear factor is the cautious end, measured: s^2 left the odometer's row at 1.81
+/ 2.10 (README).
+
 Acquisition (`bank_*`). M = b^2 reduced-order filters are seeded on a b x b grid over the
 +-bank_sigma_k ellipse of the filter's N/E position covariance P, each with the covariance
 (bank_sigma_k / (b - 1))^2 P of its share of it. A member's state is its N/E correction of
@@ -144,6 +155,7 @@ class Plane(NamedTuple):
     height: jax.Array  # a (m), at the centre of the fit
     slope: jax.Array  # g [2] = (dh/dN, dh/dE) (m/m)
     residual_var: jax.Array  # n_c sigma_fit^2 + sigma_interp^2 (m^2)
+    local_var: jax.Array  # n_c sigma_fit^2 sqrt(tr P / tr P_w) + sigma_interp^2 (m^2): at the filter's own spread
 
 
 class Bank(NamedTuple):
@@ -199,14 +211,25 @@ def plane_fit(terrain_map: terrain.TerrainMap, lat, lon, P_ne, params: SitanPara
     coef = solve3(A.T @ Aw, Aw.T @ (h - h0))
     r = h - h0 - A @ coef
     n_c = 1.0 if step is None else samples_per_span(L, step, k)
-    return Plane(height=h0 + coef[0], slope=coef[1:], residual_var=n_c * jnp.sum(w * r**2) + interp_var)
+    misfit = n_c * jnp.sum(w * r**2)
+    spread = jnp.sqrt(jnp.minimum(1.0, jnp.trace(P_ne) / jnp.sum(L**2)))  # sigma / widened sigma
+    return Plane(
+        height=h0 + coef[0],
+        slope=coef[1:],
+        residual_var=misfit + interp_var,
+        local_var=spread * misfit + interp_var,
+    )
 
 
 def tracking_measurement(plane: Plane, z, n_states, params: SitanParams) -> Linearized:
-    """The terrain sample z = h^ - s (m) as the filter's scalar measurement about the plane."""
+    """The terrain sample z = h^ - s (m) as the filter's scalar measurement about the plane:
+    the gain with the widened plane's misfit in R, the covariance with the misfit at the
+    filter's own spread (R_true; the module doc)."""
     H = jnp.zeros((1, n_states)).at[0, :2].set(plane.slope).at[0, 2].set(1.0)
     R = jnp.reshape(params.measurement_var + plane.residual_var, (1,))
-    return Linearized(residual=jnp.reshape(plane.height - z, (1,)), H=H, R=R, valid=jnp.ones(1, bool))
+    R_true = jnp.reshape(params.measurement_var + plane.local_var, (1,))
+    residual = jnp.reshape(plane.height - z, (1,))
+    return Linearized(residual=residual, H=H, R=R, valid=jnp.ones(1, bool), R_true=R_true)
 
 
 def informative(plane: Plane, P_ne, params: SitanParams):
