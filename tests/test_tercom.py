@@ -35,8 +35,8 @@ N, W = 48, 12
 BATCH = 16
 LAT0, LON0 = np.deg2rad(39.9), np.deg2rad(32.8)
 # The tests' ground is the map's bilinear surface (`truth_heights`), the one the whole-cell
-# search scores exactly, and the refinement works on it too (the default, named here: ground
-# and fix on one surface; test_bicubic_refinement_... covers the bicubic ground)
+# search scores exactly, and the refinement works on it too (named here: ground and fix on
+# one surface; test_bicubic_refinement_... covers the default, the bicubic ground)
 PARAMS = TercomConfig(profile_length=N, window_cells=W, fix_sigma_floor_m=0.0, refine_surface="bilinear").params()
 # whole-cell shifts, a fixed window, a floor: the gate and quantisation-noise tests
 WHOLE = PARAMS._replace(subcell=False, window_from_sigma=False, fix_sigma_floor_m=5.0)
@@ -75,17 +75,17 @@ def truth_heights(m, row, col):
     return np.asarray(terrain.height(m, *geo(m, row, col))[0])
 
 
-def profiles(m, row, col, offsets, h_meas):
+def profiles(m, row, col, offsets, h_meas, params=PARAMS):
     """Batched profiles: INS track = truth - offset (cells), pushed through the ring buffer
     after 10 junk samples, so the buffer has wrapped and the fix must undo the rotation."""
     offsets = np.asarray(offsets, float)
     b = len(offsets)
     lat, lon = geo(m, row[None] - offsets[:, :1], col[None] - offsets[:, 1:])
     h_meas = np.broadcast_to(h_meas, lat.shape)
-    prof = jax.vmap(lambda _: profile_init(PARAMS))(jnp.arange(b))
+    prof = jax.vmap(lambda _: profile_init(params))(jnp.arange(b))
     for i in range(10):
         prof = _push(prof, jnp.full(b, 9.0), jnp.full(b, -9.0), jnp.full(b, 1e6 + i))
-    for i in range(N):
+    for i in range(params.profile_length):
         prof = _push(prof, jnp.asarray(lat[:, i]), jnp.asarray(lon[:, i]), jnp.asarray(h_meas[:, i]))
     return prof
 
@@ -653,6 +653,32 @@ def test_bicubic_refinement_recovers_offsets_on_the_bicubic_ground():
     assert bicubic.accepted.all() and bilinear.accepted.all()
     np.testing.assert_allclose(bicubic.shift, offs, atol=1e-6)
     assert (np.abs(bilinear.shift - offs).max(axis=1) > 0.01).all()
+
+
+def test_refinement_reaches_the_minimum_along_a_weak_direction():
+    """The paper's Terrain 1 along its standard profile (west-east on a belt crest, where the
+    north information is a 5 % texture alone), 64-sample profiles, heights from the bicubic
+    ground with 1 cm noise, INS offsets of ~48 m (1 sigma) and the drift search on: the
+    least-squares criterion is a long valley in N, and the best's drift hypothesis can start
+    Gauss-Newton 3.5 cells along it. Each accepted fix must be the criterion's minimum, so
+    within its own R: an honest R leaves |e_N| > 4 sigma with probability 6e-5 per fix, so 1
+    in 500 runs of these 32 fixes; a refinement stopped short of the minimum (the release
+    before: a 1-cell reach, 3 steps) left 1 fix in 10 at 3.6-4.5 sigma and 43-49 m off (measured
+    over 200; of these 32 one at 4.7 sigma, 50 m off; now 1.9 sigma, 2.5 m at most)."""
+    ground = terrain.paper_terrain1()
+    params = TercomConfig(fix_sigma_floor_m=0.0, refine_surface="bicubic").params()
+    n = params.profile_length
+    rng = np.random.default_rng(11)
+    offsets = rng.normal(0.0, 48.0 / CELL_M, (32, 2))  # cells, truth minus INS
+    row = np.full(n, 0.5 * (ground.heights.shape[0] - 1))  # the crest (the map's centre row)
+    col = 0.5 * (ground.heights.shape[1] - 1) - 367.0 + np.arange(n)  # 30 m per sample, west to east
+    h = np.asarray(terrain.height_bicubic(ground, *geo(ground, row, col))[0]) + rng.normal(0.0, 0.01, (32, n))
+    P_pv = jnp.diag(jnp.array([48.0**2, 48.0**2, 1.0, 1.0]))  # (m, m/s)^2: the drift search on
+    one = lambda prof: tercom_fix(ground, prof, params, P_pv[:2, :2], P_pv, 1.0)  # noqa: E731
+    fx = jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(profiles(ground, row, col, offsets, h, params)))
+    e_n = (fx.shift[:, 0] - offsets[:, 0]) * CELL_M  # the fix's shift is the offset
+    assert fx.accepted.sum() >= 20  # 26 of these 32 accepted, the rest refused (ambiguity, gate): not vacuous
+    assert (np.abs(e_n) <= 4.0 * np.sqrt(fx.R_single[:, 0, 0]))[fx.accepted].all()
 
 
 def test_fix_noise_matches_monte_carlo():

@@ -48,20 +48,25 @@ One track per call (the engine vmaps). Pipeline of `tercom_fix`:
    the edge of the searched region (its 3x3 are candidates: the minimum is
    bracketed); roughness sigma_T (sample std of h_meas) >= min_roughness_m.
 3. Sub-cell refinement: Gauss-Newton on the continuous least-squares criterion of the
-   bilinear map, or with `refine_surface` of its bicubic surface, the one the simulated
-   ground is (demeaned when the metric is), from the best whole-cell shift s0 (and the
-   drift d0 = -q / L of its hypothesis, s0 moved to match the segments' centres), over the
-   shift s and, with `fit_drift`, the profile's drift d (point k, Delta_k samples before
-   the last, sits at x_k + s - Delta_k d: the INS velocity error over the profile, which
-   was laid at INS positions whose error changed along it),
+   map's bicubic surface, the one the simulated ground is (`refine_surface`; or of the
+   bilinear map the search scores), demeaned when the metric is, from the best whole-cell
+   shift s0 (and the drift d0 = -q / L of its hypothesis, s0 moved to match the segments'
+   centres), over the shift s and, with `fit_drift`, the profile's drift d (point k,
+   Delta_k samples before the last, sits at x_k + s - Delta_k d: the INS velocity error
+   over the profile, which was laid at INS positions whose error changed along it),
 
        r_k = h_meas_k - h_map(x_k + s - Delta_k d),  g_k = grad h_map(...)  (m/m, N/E),
        G = [g_k],  D = [-Delta_k g_k],   (s, d) <- the least squares of r + D d on (G, D)
        with the prior d ~ N(0, dt^2 P_vv) of the filter's velocity error (weighted by
-       sigma_r^2), |s - s0| <= 1 cell (2 from a drift hypothesis q != 0), |d - d0| (N - 1)
-       <= 3 cells per axis,
+       sigma_r^2), |s - s0| <= 4 cells (8 from a drift hypothesis q != 0), |d - d0| (N - 1)
+       <= 3 cells per axis, 8 steps,
 
-   (r, G, D centred when demeaned). A parabola through the 3-point metric is biased on a
+   (r, G, D centred when demeaned). Along a weakly determined direction (Terrain 1's N,
+   across the belt crest the profile runs on) the criterion is a long valley; the whole-cell
+   search with drift hypotheses can start 3.5 cells along it from the minimum, and a reach
+   of 1 (2) cells with 3 steps stopped Gauss-Newton ~1.5 cells short, a fix whose curvature R
+   said a few metres (idealised Terrain 1 profiles: N error std 19.7 m against R's 1.5 m
+   median with 1 cm noise; 1.0 m now). A parabola through the 3-point metric is biased on a
    bilinear map: the metric is a different quadratic on each side of an exact match, so
    the vertex moves off it; Gauss-Newton has zero residual there and stays.
 4. Fix noise, with K [2, N] the shift's gain on the residuals (the drift eliminated by its
@@ -135,7 +140,13 @@ from tanjax._linalg import eig_min2, inv2, normalised2
 
 METRICS = ("mad", "msd", "mad_demeaned", "msd_demeaned")
 SURFACES = ("bilinear", "bicubic")
-_GAUSS_NEWTON_STEPS = 3  # zero-residual convergence from < 1 cell is complete in 2-3 steps
+# Gauss-Newton's steps and trust region (step 3): across Terrain 1's belt crest (N information
+# from a 5 % texture alone) the criterion is a long valley, and the best's drift hypothesis can
+# start 3.5 cells along it from the minimum; 8 steps from there (3 left the fix ~1.5 cells off
+# on idealised profiles), and a reach that never binds there (4 cells: Terrain 1 low's Table 2
+# rows, 3 seeds, are the same with 8 or none)
+_GAUSS_NEWTON_STEPS = 8
+_REFINE_REACH_CELLS = 4.0
 _METRIC_RESOLUTION_M = 1e-3  # metric differences below 1 mm are rounding: two exact matches tie
 _REJECTED_VAR_M2 = 1e12  # R of a rejected fix: even an unmasked update would be negligible
 _MIN_CURVATURE = 1e-6  # least eigenvalue of sum g g^T against sum |g|^2: a plane's is rounding
@@ -275,17 +286,18 @@ class TercomConfig:
         },
     )
     refine_surface: str = field(
-        default="bilinear",
+        default="bicubic",
         metadata={
             "choices": SURFACES,
             "doc": "the map surface of the sub-cell refinement and the rivals' residuals (the whole-cell search "
-            "is bilinear): bicubic is the Catmull-Rom surface the simulated ground is. On the sweep's roughest "
-            "map (sigma_T 100 m, navigation grade, 400 tracks, ~4,390 fixes) the accepted fixes' mean N error "
-            "is -0.26 +- 0.02 m bilinear, +0.01 +- 0.02 m bicubic; but on Terrain 1 with the low-grade IMU "
-            "(100 tracks, seeds 3 / 11 / 12) bicubic leaves the filter more confident in N, mean (e/sigma)^2 "
-            "3.55 / 4.03 / 2.31 against 2.23 / 1.93 / 1.99 (with the height fix over R: 1.61 / 2.09 / 1.59 against "
-            "1.44 / 1.42 / 1.22): the bilinear default until that row's fixes are "
-            "honest without the representation error's help",
+            "is bilinear): bicubic is the Catmull-Rom surface the simulated ground is, so on a perfect map the "
+            "refined fix has no representation error. The accepted fixes' mean error N / E (400 tracks, "
+            "standard errors over the tracks; the sweep's maps, no odometer): on the roughest (sigma_T 100 m, "
+            "navigation grade, ~4,390 fixes) +0.02 +- 0.02 / -0.01 +- 0.02 m bicubic, -0.26 +- 0.02 / "
+            "-0.04 +- 0.02 m bilinear; on the smoothest that gives fixes (sigma_T 10 m, ~1,200) -0.31 +- 0.27 / "
+            "-0.02 +- 0.24 m bicubic, -0.65 +- 0.28 / +0.01 +- 0.26 m bilinear. Terrain 1 with the low-grade "
+            "IMU (100 tracks, seeds 3 / 11 / 12), mean (e/sigma)^2 N: 1.34 / 1.74 / 1.55 bicubic, 1.31 / "
+            "1.06 / 1.13 bilinear (the residuals' representation error widens R a little)",
         },
     )
     overlap_inflation: bool = field(
@@ -981,9 +993,9 @@ def tercom_fix(
     #    its increment, and the prior pulls d, not the step, to zero; the last pass only
     #    evaluates, so r, the geometry and the map samples below belong to the final estimate
     #    Its start: the best's drift hypothesis as a linear drift (`_hypothesis_start`; whole
-    #    cells per segment: a drifted start may be a cell further off, so it reaches 2)
+    #    cells per segment: a drifted start may be further off, so its reach doubles)
     s0, d0 = _hypothesis_start(search.q, (search.at - w).astype(jnp.float64), seg)
-    reach = jnp.where(jnp.any(d0 != 0), 2.0, 1.0)
+    reach = jnp.where(jnp.any(d0 != 0), 2.0, 1.0) * _REFINE_REACH_CELLS
     steps = _GAUSS_NEWTON_STEPS if p.subcell else 0
     delta = jnp.arange(n - 1, -1, -1, dtype=jnp.float64)
     centre = (lambda v: v - jnp.mean(v, axis=0)) if demean else (lambda v: v)
