@@ -110,6 +110,7 @@ def _epoch_inputs(traj: Trajectory, aids: Aids, imu_per_epoch):
             gps=every(aids.gps),
             nonholonomic=every(aids.nonholonomic),
             terrain_sample=every(False),
+            terrain_left=jnp.zeros(n_epochs, int),
         ),
     )
 

@@ -202,3 +202,24 @@ def test_tercom_profile_is_laid_with_the_current_barometer_estimate():
     np.testing.assert_allclose(laid, expected, rtol=0, atol=1e-12)
     step = laid - np.asarray(_laid_heights(profile, before, params).h_meas)
     np.testing.assert_allclose(step, -2.0 / 1.004, rtol=0, atol=1e-12)  # uniform: no step inside
+
+
+def test_terrain_left_counts_the_samples_to_the_blocks_fix(small_config, small_truth):
+    """At every terrain sample epoch, `terrain_left` is the number of sample epochs after it in
+    its block (0 at the last one, just before the fix at the block's end): the point-mass
+    filter regrids where it is a multiple of pmf.regrid_interval_samples, so every hand-over
+    sees a regridded grid whatever the interval."""
+    _, shared, _ = engine.compile_tracks(small_config, small_truth)
+    aids = shared.epochs.aids  # each [B, O, E]
+    on = np.asarray(aids.terrain_sample).reshape(aids.terrain_sample.shape[0], -1)
+    left = np.asarray(aids.terrain_left).reshape(on.shape)
+    schedule = engine.make_schedule(small_config, small_truth.truth, small_truth.terrain_map)
+    slots = np.arange(on.shape[1])
+    sample_slots = (slots + 1) % schedule.epochs_per_sample == 0  # every sample epoch, in window or not
+    after = np.cumsum(sample_slots[::-1])[::-1] - 1  # sample epochs after each epoch's own, in the block
+    assert on.any() and np.all(on <= sample_slots)
+    np.testing.assert_array_equal(
+        left[:, sample_slots], np.broadcast_to(after[sample_slots], on.shape)[:, sample_slots]
+    )
+    assert np.all(left[:, sample_slots][:, -1] == 0)
+    assert sample_slots.sum() == small_config.tercom.fix_interval_samples

@@ -454,6 +454,7 @@ def test_baro_bias_gives_no_position_bias():
     [
         (["--set", "tan.method=kalman"], "tan.method = 'kalman': expected one of 'tercom', 'pmf', 'sitan'"),
         (["--set", "pmf.grid_points=4"], "pmf.grid_points = 4: must be >= 8"),
+        (["--set", "pmf.regrid_interval_samples=0"], "pmf.regrid_interval_samples = 0: must be >= 1"),
     ],
 )
 def test_bad_pmf_input_is_one_line_exit_2(small_config_path, tmp_path, capsys, extra, fragment):

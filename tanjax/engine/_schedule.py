@@ -59,6 +59,7 @@ class AidMasks(NamedTuple):
     gps: jax.Array
     nonholonomic: jax.Array
     terrain_sample: jax.Array  # a terrain profile sample is taken
+    terrain_left: jax.Array  # int: the terrain samples after this epoch's until the block's end (its fix)
 
 
 class EpochInputs(NamedTuple):
@@ -195,6 +196,7 @@ def shared_inputs(config: Config, truth, schedule: Schedule) -> Shared:
             gps=_in_windows(t, a.gps) & real,
             nonholonomic=_in_windows(t, a.nonholonomic) & real,
             terrain_sample=_in_windows(t, a.tercom) & on_sample & real,
+            terrain_left=(n_out * n_epoch - 1 - np.arange(n_epochs) % (n_out * n_epoch)) // s.epochs_per_sample,
         ),
     )
     return Shared(

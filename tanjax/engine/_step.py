@@ -211,6 +211,7 @@ def epoch_step(state: TrackState, inputs: EpochInputs, keys: NoiseKeys, params: 
             ground=filt.baro_altitude(est, h_baro) - params.sensor_height_m,
             reading=h_baro - est.baro.lag,
             on=inputs.aids.terrain_sample,
+            left=inputs.aids.terrain_left,
             dt=shape.dt_epoch,
         )
         tan_state, est = method_of(method).sample(method, tan_state, sample, params)

@@ -40,6 +40,7 @@ class Sample(NamedTuple):
     ground: jax.Array  # the terrain height under the vehicle (m): `reading`, less its error, less sensor height
     reading: jax.Array  # the barometer's reading, its lag removed (m)
     on: jax.Array  # bool: a terrain sample is taken at this epoch
+    left: jax.Array  # int: the samples after it until the block's end (0: the last before the fix)
     dt: float  # the epoch (s)
 
 
@@ -218,21 +219,23 @@ def _pmf_init(method, est, grid=None) -> PmfTrack:
 def _pmf_sample(method, pmf: PmfTrack, s: Sample, params):
     """Accumulate the epoch's strapdown displacement (start -> predicted INS, the aids'
     corrections excluded: the grid holds absolute positions) and the growth of the filter's
-    position covariance by its prediction; at a sample epoch, predict the grid with them,
-    update it with the terrain sample and regrid (the first sample sets it up from the
-    filter instead of predicting). The sample test is shared by all tracks: a real branch."""
+    position covariance by its prediction; at a sample epoch, predict the grid with them and
+    update it with the terrain sample (the first sample sets it up from the filter instead of
+    predicting), and regrid it at the block's last sample and every `regrid_interval`-th
+    before it. The sample and regrid tests are shared by all tracks: real branches."""
     pmf = pmf._replace(
         dlat=pmf.dlat + s.predicted.nav.lat - s.start.nav.lat,
         dlon=pmf.dlon + s.predicted.nav.lon - s.start.nav.lon,
         q=pmf.q + s.predicted.P[:2, :2] - s.start.P[:2, :2],
         dt=pmf.dt + s.dt,
     )
+    regrids = s.left % method.regrid_interval == 0
 
     def _sample(pmf):
         moved = tan.pmf_predict(pmf.grid, pmf.dlat, pmf.dlon, pmf.q, pmf.dt, method)
         grid = _where(pmf.active, moved, _pmf_init(method, s.estimate).grid)
         grid = tan.pmf_update(grid, params.terrain, s.ground, method, params.terrain_height_var)
-        grid = tan.pmf_regrid(grid, method)
+        grid = jax.lax.cond(regrids, lambda g: tan.pmf_regrid(g, method), lambda g: g, grid)
         zero = jnp.zeros(())
         return PmfTrack(grid, zero, zero, jnp.zeros((2, 2)), zero, jnp.ones((), bool))
 

@@ -52,7 +52,8 @@ Initialisation (`pmf_init`): N(0, P) sampled at the points of a grid spanning
 +-clip(k sigma, floor, cap); what a capped span leaves outside becomes the uniform floor,
 and `prior_cov` is the covariance that the grid actually holds.
 
-Regrid (`pmf_regrid`): the grid is recentred on the posterior mean and spans
+Regrid (`pmf_regrid`), at the last sample before each hand-over and every
+`regrid_interval_samples` before it: the grid is recentred on the posterior mean and spans
 +-clip(k sigma, floor, cap) per axis (sigma from the posterior covariance); the spacing is
 kept while within a factor `resize_ratio` of that span's (the centre then moves by whole
 cells, and the copy is exact); otherwise, per axis, the density is interpolated linearly
@@ -125,6 +126,18 @@ class PmfConfig:
     span_cap_m: float = field(default=5000.0, metadata={"min": 1.0, "max": 1e6, "doc": "greatest half-span (m)"})
     resize_ratio: float = field(
         default=1.5, metadata={"min": 1.0, "max": 10.0, "doc": "keep the spacing while within this factor"}
+    )
+    regrid_interval_samples: int = field(
+        default=1,
+        metadata={
+            "min": 1,
+            "max": 1024,
+            "doc": "regrid at the last sample before each hand-over and every this many samples before it (the "
+            "grid is predicted and updated at every sample). Table 2, 100 tracks, every 8: the rows as at every "
+            "sample but without the odometer (100 converged, N / E mean 72.8 / 70.9 m against 63.6 / 64.1), at "
+            "0.67x the cost; once per 32-sample block: without the odometer 94 converged at mean (e/sigma)^2 "
+            "37.7 / 48.8 (benchmarks/README.md)",
+        },
     )
     reseed_fraction: float = field(
         default=1e-4, metadata={"min": 0.0, "max": 0.5, "doc": "mass spread uniformly at each regrid"}
@@ -199,6 +212,7 @@ class PmfConfig:
             span_cap_m=float(self.span_cap_m),
             resize_ratio=float(self.resize_ratio),
             reseed_fraction=float(self.reseed_fraction),
+            regrid_interval=int(self.regrid_interval_samples),
             blur=self.blur,
             kernel_radius=self.kernel_radius,
             interpolation=self.interpolation,
@@ -227,6 +241,7 @@ class PmfParams(NamedTuple):
     span_cap_m: float
     resize_ratio: float
     reseed_fraction: float
+    regrid_interval: int
     blur: str
     kernel_radius: int
     interpolation: str
@@ -491,11 +506,14 @@ def pmf_predict(state: PmfState, dlat, dlon, Q, dt, params: PmfParams) -> PmfSta
 
 
 def grid_heights(state: PmfState, terrain_map: terrain.TerrainMap, params: PmfParams):
-    """Map heights at every grid point [n, n] and their on-map flags."""
+    """Map heights at every grid point [n, n] and their on-map flags, a row (one latitude) at
+    a time: a loop's output is an array in memory, while the map's gathers fused into their
+    consumers' shifted slices (`_cell_variance`) ran 8-10 times slower on XLA's CPU backend
+    (benchmarks/README.md)."""
     o_n, o_e = _offsets(params.n, state.spacing)
-    lat, lon = _to_geodetic(state.lat, state.lon, o_n[:, None], o_e[None, :])
+    lat, lon = _to_geodetic(state.lat, state.lon, o_n, o_e)
     sample = terrain.height_bicubic if params.interpolation == "bicubic" else terrain.height
-    return sample(terrain_map, jnp.broadcast_to(lat, (params.n, params.n)), lon)
+    return lax.map(lambda row_lat: sample(terrain_map, jnp.broadcast_to(row_lat, lon.shape), lon), lat)
 
 
 def _cell_variance(h, on_map):
